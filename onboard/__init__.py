@@ -1,0 +1,1 @@
+"""Code that flies on each UAV. It imports neither ``sim`` nor ``groundstation``."""

@@ -1,0 +1,136 @@
+"""``swarmloc estimate``: run one method on a measurement set and report the fix and its cost."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from typing import Any
+
+import numpy as np
+
+from .estimation.linkvalues import BitWidths, raw_data_bits
+from .estimation.methods import METHODS, MethodOptions, Run, make_method, run
+from .estimation.model import crlb_rmse_m, fisher_information
+from .measurements import MeasurementSet, MeasurementSetError, load
+
+DEFAULT_ROUNDS = 10
+
+
+def report(mset: MeasurementSet, result: Run, bits: BitWidths) -> dict[str, Any]:
+    """The JSON summary of one run: the fix, its history, its bits, and its error when the truth is known."""
+    g = mset.geometry
+    out: dict[str, Any] = {
+        "method": result.method,
+        "tau": g.tau,
+        "n_uavs": len(mset.uavs),
+        "rounds": len(result.rounds),
+        "init_enu_m": g.lift(result.init).tolist(),
+        "estimate_enu_m": g.lift(result.estimate).tolist(),
+        "history_enu_m": [g.lift(s).tolist() for s in result.history],
+        "p_bits": bits.p,
+        "q_bits": bits.q,
+        "paper_bits": sum(r.paper_bits(bits) for r in result.rounds),
+        "payload_bits": sum(r.payload_bits(bits) for r in result.rounds),
+        "paper_bits_per_round": [r.paper_bits(bits) for r in result.rounds],
+        "payload_bits_per_round": [r.payload_bits(bits) for r in result.rounds],
+        "raw_data_bits": raw_data_bits([u.count for u in mset.uavs[1:]], bits),
+    }
+    if mset.truth_enu_m is not None:
+        fim = sum(
+            fisher_information(mset.truth_enu_m, u.enu_m, u.gamma, u.rss_var_db2, mset.model.d0_m, g.tau)
+            for u in mset.uavs
+        )
+        crlb = crlb_rmse_m(fim)
+        # JSON has no infinity: a singular FIM (the truth not identifiable) is null.
+        out["crlb_rmse_m"] = crlb if np.isfinite(crlb) else None
+        out["error_m"] = float(np.linalg.norm(g.lift(result.estimate) - mset.truth_enu_m))
+        out["truth_enu_m"] = mset.truth_enu_m.tolist()
+    return out
+
+
+def _summary(rep: dict[str, Any]) -> str:
+    e = rep["estimate_enu_m"]
+    lines = [
+        f"method     {rep['method']}, {rep['rounds']} round(s), {rep['n_uavs']} UAVs, tau = {rep['tau']}",
+        f"estimate   E {e[0]:.1f} m, N {e[1]:.1f} m, U {e[2]:.1f} m",
+    ]
+    if "error_m" in rep:
+        crlb = rep["crlb_rmse_m"]
+        lines.append(f"error      {rep['error_m']:.1f} m (CRLB RMSE {'n/a' if crlb is None else f'{crlb:.1f} m'})")
+    lines.append(
+        f"bits       paper {rep['paper_bits']}, payload {rep['payload_bits']}, "
+        f"raw data once {rep['raw_data_bits']} (p = {rep['p_bits']}, q = {rep['q_bits']})"
+    )
+    return "\n".join(lines)
+
+
+def _coords(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y or X,Y,Z in metres, got {text!r}") from None
+    if len(values) not in (2, 3) or not all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(f"expected X,Y or X,Y,Z in metres, got {text!r}")
+    return values
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (np.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("estimate", help="estimate the emitter position from a measurement set")
+    p.add_argument("file", help="measurement set (JSON); - reads standard input")
+    p.add_argument("--method", choices=list(METHODS), default="def")
+    p.add_argument("--rounds", type=_positive_int, help=f"rounds of dmm, dgn, dsca (default {DEFAULT_ROUNDS})")
+    p.add_argument("--init", type=_coords, metavar="X,Y[,Z]", help="start of the iterative methods (default: AOI centre)")
+    p.add_argument("--grid-step", type=_positive_float, default=200.0, metavar="D", help="grid step in metres (200)")
+    p.add_argument("--refine", action="store_true", help="polish each local grid estimate with Levenberg-Marquardt")
+    p.add_argument("--alpha0", type=_positive_float, default=MethodOptions.alpha0, help="DSCA first step size")
+    p.add_argument("--epsilon", type=float, default=MethodOptions.epsilon, help="DSCA step decay")
+    p.add_argument("--p-bits", type=_positive_int, default=32, help="bits per position element (32)")
+    p.add_argument("--q-bits", type=_positive_int, default=32, help="bits per weight element (32)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(handler=_main, parser=p)
+
+
+def _main(args: argparse.Namespace) -> int:
+    parser: argparse.ArgumentParser = args.parser
+    method_cls = METHODS[args.method]
+    if args.rounds is not None and not method_cls.iterative and args.rounds != 1:
+        parser.error(f"--rounds: {args.method} is a one-round method")
+    try:
+        mset = load(args.file)
+    except MeasurementSetError as exc:
+        print(f"swarmloc estimate: error: {exc}", file=sys.stderr)
+        return 2
+    if args.init is not None and len(args.init) != mset.geometry.tau:
+        parser.error(f"--init: this set estimates {mset.geometry.tau} coordinates, got {len(args.init)}")
+    options = MethodOptions(args.grid_step, args.refine, args.alpha0, args.epsilon)
+    bits = BitWidths(args.p_bits, args.q_bits)
+    result = run(
+        make_method(args.method, mset.mission, options),
+        mset.uavs,
+        rounds=args.rounds or DEFAULT_ROUNDS,
+        init=None if args.init is None else np.array(args.init),
+    )
+    rep = report(mset, result, bits)
+    print(json.dumps(rep) if args.json else _summary(rep))
+    return 0

@@ -1,0 +1,163 @@
+"""The typed values that cross the cluster link, one small class per payload.
+
+Each value knows two sizes in bits:
+
+- ``paper_bits``: the paper's count for it, with ``p`` bits per position element
+  and ``q`` bits per weight element (``BitWidths``);
+- ``payload_bits``: the numbers we actually put on the link at those widths. A
+  symmetric matrix goes as its upper triangle, so DGN's Hessian and DEF's FIM cost
+  ``tau (tau + 1) / 2`` elements where the paper counts ``tau ** 2``.
+
+Mission constants (the number of UAVs, every UAV's sample count, path-loss
+exponent and noise variance) are in every node's mission plan and never travel.
+The round number and sender id that identify a value are framing, counted by the
+MAVLink layer as bytes on air, not here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class BitWidths:
+    """``p``: bits per position element; ``q``: bits per weight element."""
+
+    p: int = 32
+    q: int = 32
+
+    def __post_init__(self) -> None:
+        for name in ("p", "q"):
+            value = getattr(self, name)
+            if not isinstance(value, int) or value <= 0:
+                raise ValueError(f"{name} bits must be a positive integer, got {value!r}")
+
+
+def _tri(tau: int) -> int:
+    return tau * (tau + 1) // 2
+
+
+@dataclass(frozen=True, eq=False)
+class PositionBroadcast:
+    """UAV 1 to each edge: the fused iterate of round ``round`` (DMM, DSCA, DGN)."""
+
+    round: int
+    s_enu_m: np.ndarray
+
+    def paper_bits(self, bits: BitWidths) -> int:
+        return self.s_enu_m.size * bits.p
+
+    def payload_bits(self, bits: BitWidths) -> int:
+        return self.s_enu_m.size * bits.p
+
+
+@dataclass(frozen=True, eq=False)
+class DmmUpdate:
+    """Edge to UAV 1: the local MM iterate ``s_c - N / (2K) b_i``."""
+
+    sender: int
+    round: int
+    s_enu_m: np.ndarray
+
+    def paper_bits(self, bits: BitWidths) -> int:
+        return self.s_enu_m.size * bits.p
+
+    def payload_bits(self, bits: BitWidths) -> int:
+        return self.s_enu_m.size * bits.p
+
+
+@dataclass(frozen=True, eq=False)
+class DscaUpdate:
+    """Edge to UAV 1: the minimiser of the local convex surrogate."""
+
+    sender: int
+    round: int
+    s_enu_m: np.ndarray
+
+    def paper_bits(self, bits: BitWidths) -> int:
+        return self.s_enu_m.size * bits.p
+
+    def payload_bits(self, bits: BitWidths) -> int:
+        return self.s_enu_m.size * bits.p
+
+
+@dataclass(frozen=True, eq=False)
+class DgnTerms:
+    """Edge to UAV 1: Gauss-Newton information ``H_i`` and gradient ``g_i`` at the broadcast iterate."""
+
+    sender: int
+    round: int
+    hessian: np.ndarray
+    gradient: np.ndarray
+
+    def paper_bits(self, bits: BitWidths) -> int:
+        return (self.hessian.size + self.gradient.size) * bits.p
+
+    def payload_bits(self, bits: BitWidths) -> int:
+        return (_tri(self.gradient.size) + self.gradient.size) * bits.p
+
+
+@dataclass(frozen=True, eq=False)
+class DefEstimate:
+    """Edge to UAV 1: the local estimate and the local FIM evaluated there."""
+
+    sender: int
+    s_enu_m: np.ndarray
+    fim: np.ndarray
+
+    def paper_bits(self, bits: BitWidths) -> int:
+        return self.s_enu_m.size * bits.p + self.fim.size * bits.q
+
+    def payload_bits(self, bits: BitWidths) -> int:
+        return self.s_enu_m.size * bits.p + _tri(self.s_enu_m.size) * bits.q
+
+
+@dataclass(frozen=True, eq=False)
+class DemEstimate:
+    """Edge to UAV 1: the local estimate and its scalar weight ``1 / tr(F_i^-1)``."""
+
+    sender: int
+    s_enu_m: np.ndarray
+    weight: float
+
+    def paper_bits(self, bits: BitWidths) -> int:
+        return self.s_enu_m.size * bits.p + bits.q
+
+    def payload_bits(self, bits: BitWidths) -> int:
+        return self.s_enu_m.size * bits.p + bits.q
+
+
+@dataclass(frozen=True, eq=False)
+class LocalEstimate:
+    """Edge to UAV 1: the local estimate alone (average fusion)."""
+
+    sender: int
+    s_enu_m: np.ndarray
+
+    def paper_bits(self, bits: BitWidths) -> int:
+        return self.s_enu_m.size * bits.p
+
+    def payload_bits(self, bits: BitWidths) -> int:
+        return self.s_enu_m.size * bits.p
+
+
+@dataclass(frozen=True, eq=False)
+class RawSamples:
+    """Edge to UAV 1, centralized reference: every sample's 3-D position and power."""
+
+    sender: int
+    enu_m: np.ndarray
+    rss_dbm: np.ndarray
+
+    def paper_bits(self, bits: BitWidths) -> int:
+        return (self.enu_m.size + self.rss_dbm.size) * bits.p
+
+    def payload_bits(self, bits: BitWidths) -> int:
+        return (self.enu_m.size + self.rss_dbm.size) * bits.p
+
+
+def raw_data_bits(sample_counts_of_edges, bits: BitWidths) -> int:
+    """What shipping every edge sample once costs: ``sum_i M_i (3 + 1) p``."""
+    return int(sum(sample_counts_of_edges)) * 4 * bits.p

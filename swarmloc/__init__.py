@@ -1,0 +1,1 @@
+"""The ``swarmloc`` command: dispatches to the subcommands each package owns."""

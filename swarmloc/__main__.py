@@ -1,0 +1,5 @@
+import sys
+
+from swarmloc.cli import main
+
+sys.exit(main())
