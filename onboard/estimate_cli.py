@@ -95,16 +95,31 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not (np.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a number of at least 0, got {text!r}")
+    return value
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("estimate", help="estimate the emitter position from a measurement set")
     p.add_argument("file", help="measurement set (JSON); - reads standard input")
     p.add_argument("--method", choices=list(METHODS), default="def")
     p.add_argument("--rounds", type=_positive_int, help=f"rounds of dmm, dgn, dsca (default {DEFAULT_ROUNDS})")
-    p.add_argument("--init", type=_coords, metavar="X,Y[,Z]", help="start of the iterative methods (default: AOI centre)")
+    p.add_argument(
+        "--init",
+        type=_coords,
+        metavar="X,Y[,Z]",
+        help="start of the iterative methods (default: AOI centre); write --init=-X,Y for a negative X",
+    )
     p.add_argument("--grid-step", type=_positive_float, default=200.0, metavar="D", help="grid step in metres (200)")
     p.add_argument("--refine", action="store_true", help="polish each local grid estimate with Levenberg-Marquardt")
     p.add_argument("--alpha0", type=_positive_float, default=MethodOptions.alpha0, help="DSCA first step size")
-    p.add_argument("--epsilon", type=float, default=MethodOptions.epsilon, help="DSCA step decay")
+    p.add_argument("--epsilon", type=_non_negative_float, default=MethodOptions.epsilon, help="DSCA step decay")
     p.add_argument("--p-bits", type=_positive_int, default=32, help="bits per position element (32)")
     p.add_argument("--q-bits", type=_positive_int, default=32, help="bits per weight element (32)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -116,13 +131,25 @@ def _main(args: argparse.Namespace) -> int:
     method_cls = METHODS[args.method]
     if args.rounds is not None and not method_cls.iterative and args.rounds != 1:
         parser.error(f"--rounds: {args.method} is a one-round method")
+    if args.init is not None and not method_cls.iterative:
+        parser.error(f"--init: {args.method} has no starting point; it applies to dmm, dgn and dsca")
+    if args.epsilon * args.alpha0 >= 1.0:
+        parser.error("--epsilon: epsilon times alpha0 must stay below 1, or the DSCA step turns negative")
     try:
         mset = load(args.file)
     except MeasurementSetError as exc:
         print(f"swarmloc estimate: error: {exc}", file=sys.stderr)
         return 2
-    if args.init is not None and len(args.init) != mset.geometry.tau:
-        parser.error(f"--init: this set estimates {mset.geometry.tau} coordinates, got {len(args.init)}")
+    g = mset.geometry
+    if args.init is not None:
+        if len(args.init) != g.tau:
+            parser.error(f"--init: this set estimates {g.tau} coordinates, got {len(args.init)}")
+        if not g.contains(np.array(args.init)):
+            parser.error(f"--init: {args.init} lies outside the AOI {list(g.aoi_min_enu_m)} to {list(g.aoi_max_enu_m)}")
+    try:
+        g.grid_axes(args.grid_step)
+    except ValueError as exc:
+        parser.error(f"--grid-step: {exc}")
     options = MethodOptions(args.grid_step, args.refine, args.alpha0, args.epsilon)
     bits = BitWidths(args.p_bits, args.q_bits)
     result = run(
@@ -132,5 +159,5 @@ def _main(args: argparse.Namespace) -> int:
         init=None if args.init is None else np.array(args.init),
     )
     rep = report(mset, result, bits)
-    print(json.dumps(rep) if args.json else _summary(rep))
+    print(json.dumps(rep, allow_nan=False) if args.json else _summary(rep))
     return 0

@@ -97,9 +97,14 @@ class MeasurementSet:
 def _number(value: Any, where: str) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         raise MeasurementSetError(where, f"expected a number, got {type(value).__name__}")
-    if not math.isfinite(value):
+    try:
+        x = float(value)
+    except OverflowError:
+        # json reads a long integer literal as an int that no float can hold.
+        raise MeasurementSetError(where, "must be finite, got an integer too large for a float") from None
+    if not math.isfinite(x):
         raise MeasurementSetError(where, f"must be finite, got {value}")
-    return float(value)
+    return x
 
 
 def _positive(value: Any, where: str) -> float:
@@ -214,19 +219,20 @@ def from_json(doc: Any) -> MeasurementSet:
 def loads(text: str) -> MeasurementSet:
     try:
         doc = json.loads(text)
-    except json.JSONDecodeError as exc:
+    except (ValueError, RecursionError) as exc:
+        # JSONDecodeError, but also the int digit limit and too-deep nesting, which json raises as such.
         raise MeasurementSetError("(file)", f"not valid JSON: {exc}") from None
     return from_json(doc)
 
 
 def load(path: str | Path) -> MeasurementSet:
     """Read a measurement set from ``path``; ``-`` reads standard input."""
-    if str(path) == "-":
-        return loads(sys.stdin.read())
     try:
-        text = Path(path).read_text()
+        text = sys.stdin.read() if str(path) == "-" else Path(path).read_text(encoding="utf-8")
     except OSError as exc:
-        raise MeasurementSetError("(file)", f"cannot read {path}: {exc.strerror}") from None
+        raise MeasurementSetError("(file)", f"cannot read {path}: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        raise MeasurementSetError("(file)", f"cannot read {path}: not UTF-8 text (byte {exc.start})") from None
     return loads(text)
 
 

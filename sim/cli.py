@@ -47,7 +47,11 @@ def _scenario(args: argparse.Namespace) -> int:
         )
     except ValueError as exc:
         args.parser.error(str(exc))
-    dump(generate(cfg, args.seed), args.output)
+    try:
+        dump(generate(cfg, args.seed), args.output)
+    except OSError as exc:
+        print(f"swarmloc sim scenario: error: cannot write {args.output}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
     if args.output != "-":
         print(f"wrote {args.output}", file=sys.stderr)
     return 0

@@ -49,11 +49,17 @@ class ScenarioConfig:
             raise ValueError(f"trajectory: choose from {', '.join(TRAJECTORIES)}, got {self.trajectory!r}")
         if self.dims not in (2, 3):
             raise ValueError(f"dims: 2 or 3, got {self.dims}")
-        if self.n_uavs < 1 or self.samples_per_uav < self.dims + 1:
-            raise ValueError(f"need at least one UAV with at least {self.dims + 1} samples")
+        if not 1 <= self.n_uavs <= 255:
+            raise ValueError(f"n_uavs: from 1 to 255 (a MAVLink system id each), got {self.n_uavs}")
+        if self.samples_per_uav < self.dims + 1:
+            raise ValueError(f"samples_per_uav: at least {self.dims + 1} to estimate {self.dims} coordinates")
         for name in ("gamma", "rss_var_db2", "aoi_size_m", "leg_length_m", "speed_m_s", "d0_m"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name}: must be positive")
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"{name}: must be a positive finite number, got {value}")
+        for name in ("flight_alt_m", "emitter_alt_m", "p0_dbm"):
+            if not np.isfinite(getattr(self, name)):
+                raise ValueError(f"{name}: must be finite")
         if self.leg_length_m > self.aoi_size_m:
             raise ValueError("leg_length_m: a leg must fit inside the AOI")
 

@@ -15,6 +15,10 @@ class PathLossModel:
     d0_m: float = 1.0
 
 
+# A grid beyond this is a mistake (a step of millimetres, a continent-sized AOI), not a search.
+MAX_GRID_NODES = 4_000_000
+
+
 @dataclass(frozen=True)
 class Geometry:
     """The estimated coordinates and the area of interest (AOI).
@@ -75,6 +79,11 @@ class Geometry:
             # that floating point lands just below.
             n = int(np.floor((hi - lo) / step_m + 1e-9)) + 1
             axes.append(lo + step_m * np.arange(n))
+        nodes = int(np.prod([len(a) for a in axes], dtype=float))
+        if nodes > MAX_GRID_NODES:
+            raise ValueError(
+                f"grid step {step_m:g} m gives {nodes} nodes over this AOI, more than {MAX_GRID_NODES}; use a coarser step"
+            )
         return axes
 
     def grid(self, step_m: float) -> np.ndarray:
