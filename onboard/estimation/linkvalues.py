@@ -39,48 +39,42 @@ def _tri(tau: int) -> int:
     return tau * (tau + 1) // 2
 
 
-@dataclass(frozen=True, eq=False)
-class PositionBroadcast:
-    """UAV 1 to each edge: the fused iterate of round ``round`` (DMM, DSCA, DGN)."""
+class _OnePosition:
+    """A value that is one position: ``tau`` elements of ``p`` bits, in the paper and on the link alike."""
 
-    round: int
     s_enu_m: np.ndarray
 
     def paper_bits(self, bits: BitWidths) -> int:
         return self.s_enu_m.size * bits.p
 
     def payload_bits(self, bits: BitWidths) -> int:
-        return self.s_enu_m.size * bits.p
+        return self.paper_bits(bits)
 
 
 @dataclass(frozen=True, eq=False)
-class DmmUpdate:
+class PositionBroadcast(_OnePosition):
+    """UAV 1 to each edge: the fused iterate of round ``round`` (DMM, DSCA, DGN)."""
+
+    round: int
+    s_enu_m: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class DmmUpdate(_OnePosition):
     """Edge to UAV 1: the local MM iterate ``s_c - N / (2K) b_i``."""
 
     sender: int
     round: int
     s_enu_m: np.ndarray
 
-    def paper_bits(self, bits: BitWidths) -> int:
-        return self.s_enu_m.size * bits.p
-
-    def payload_bits(self, bits: BitWidths) -> int:
-        return self.s_enu_m.size * bits.p
-
 
 @dataclass(frozen=True, eq=False)
-class DscaUpdate:
+class DscaUpdate(_OnePosition):
     """Edge to UAV 1: the minimiser of the local convex surrogate."""
 
     sender: int
     round: int
     s_enu_m: np.ndarray
-
-    def paper_bits(self, bits: BitWidths) -> int:
-        return self.s_enu_m.size * bits.p
-
-    def payload_bits(self, bits: BitWidths) -> int:
-        return self.s_enu_m.size * bits.p
 
 
 @dataclass(frozen=True, eq=False)
@@ -130,17 +124,11 @@ class DemEstimate:
 
 
 @dataclass(frozen=True, eq=False)
-class LocalEstimate:
+class LocalEstimate(_OnePosition):
     """Edge to UAV 1: the local estimate alone (average fusion)."""
 
     sender: int
     s_enu_m: np.ndarray
-
-    def paper_bits(self, bits: BitWidths) -> int:
-        return self.s_enu_m.size * bits.p
-
-    def payload_bits(self, bits: BitWidths) -> int:
-        return self.s_enu_m.size * bits.p
 
 
 @dataclass(frozen=True, eq=False)
