@@ -1,13 +1,27 @@
-"""``swarmloc sim ...``: the simulation subcommands."""
+"""``swarmloc sim ...`` and ``swarmloc replay``: the simulation subcommands."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from onboard.measurements import dump
+from onboard.measurements import MeasurementSetError, dump, load
+from onboard.mavlink import adapter
 
+from .frames import Player, TlogReader, merged
+from .recording import record, tlogs_in
 from .scenario import TRAJECTORIES, ScenarioConfig, generate
+from .vehicle import SimulatedVehicle
+
+
+def _positive(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = 0.0
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
+    return value
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,6 +44,30 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("-o", "--output", default="-", help="output file (- for standard output)")
     p.set_defaults(handler=_scenario, parser=p)
 
+    p = sim_sub.add_parser("record", help="fly a scenario's vehicles into one tlog per UAV")
+    p.add_argument("scenario", help="measurement set with flight plans, as `sim scenario` writes")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="folder for uav<ID>.tlog and mission.json")
+    p.set_defaults(handler=_record, parser=p)
+
+    p = sim_sub.add_parser("vehicle", help="fly one simulated vehicle live onto a MAVLink URL")
+    p.add_argument("scenario", help="measurement set with flight plans")
+    p.add_argument("--uav", type=int, required=True, help="which UAV of the scenario")
+    p.add_argument("--to", required=True, metavar="URL", help="where to send, e.g. udpout:127.0.0.1:14550")
+    p.add_argument("--speed", type=_positive, default=1.0, help="clock speed-up (1)")
+    p.set_defaults(handler=_vehicle, parser=p)
+
+    p = sub.add_parser("replay", help="play a recording's tlogs onto MAVLink URLs at their recorded pace")
+    p.add_argument("folder", metavar="DIR", help="folder with uav<ID>.tlog files")
+    p.add_argument("--to", required=True, metavar="URL",
+                   help="destination; {id} in it (udpout:127.0.0.1:146{id:02d}) gives each UAV its own")
+    p.add_argument("--speed", type=_positive, default=1.0, help="clock speed-up (1)")
+    p.set_defaults(handler=_replay, parser=p)
+
+
+def _fail(command: str, message: str) -> int:
+    print(f"swarmloc {command}: error: {message}", file=sys.stderr)
+    return 2
+
 
 def _scenario(args: argparse.Namespace) -> int:
     try:
@@ -50,8 +88,79 @@ def _scenario(args: argparse.Namespace) -> int:
     try:
         dump(generate(cfg, args.seed), args.output)
     except OSError as exc:
-        print(f"swarmloc sim scenario: error: cannot write {args.output}: {exc.strerror or exc}", file=sys.stderr)
-        return 2
+        return _fail("sim scenario", f"cannot write {args.output}: {exc.strerror or exc}")
     if args.output != "-":
         print(f"wrote {args.output}", file=sys.stderr)
+    return 0
+
+
+def _load_plans(command: str, path: str):
+    mset = load(path)
+    missing = [u.uav_id for u in mset.uavs if u.uav_id not in mset.plans]
+    if missing:
+        raise MeasurementSetError(f"uavs (ids {missing})", "no waypoints_enu_m: a vehicle needs its flight plan")
+    if mset.origin is None:
+        raise MeasurementSetError("origin", "missing: a vehicle needs it to report lat/lon")
+    return mset
+
+
+def _record(args: argparse.Namespace) -> int:
+    try:
+        mset = _load_plans("sim record", args.scenario)
+        counts = record(mset, args.output)
+    except MeasurementSetError as exc:
+        return _fail("sim record", str(exc))
+    except OSError as exc:
+        return _fail("sim record", f"cannot write {args.output}: {exc.strerror or exc}")
+    print(f"wrote {len(counts)} tlogs ({sum(counts.values())} frames) to {args.output}", file=sys.stderr)
+    return 0
+
+
+def _sender(url: str, uav_id: int):
+    return adapter.connect(url.format(id=uav_id), source_system=uav_id)
+
+
+def _vehicle(args: argparse.Namespace) -> int:
+    try:
+        mset = _load_plans("sim vehicle", args.scenario)
+        vehicle = SimulatedVehicle(mset, args.uav)
+    except (MeasurementSetError, ValueError, StopIteration) as exc:
+        return _fail("sim vehicle", str(exc) or f"no UAV {args.uav} in the scenario")
+    conn = _sender(args.to, args.uav)
+    try:
+        Player(lambda f: conn.write(f.frame), args.speed).play(vehicle.frames())
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        conn.close()
+    return 0
+
+
+def _replay(args: argparse.Namespace) -> int:
+    try:
+        found = tlogs_in(args.folder)
+    except OSError as exc:
+        return _fail("replay", f"cannot read {args.folder}: {exc.strerror or exc}")
+    if not found:
+        return _fail("replay", f"no uav<ID>.tlog in {args.folder}")
+    per_uav = "{id" in args.to
+    try:
+        conns = {uid: _sender(args.to, uid) for uid in (found if per_uav else [min(found)])}
+    except (KeyError, IndexError, ValueError) as exc:
+        return _fail("replay", f"--to {args.to!r}: {exc}")
+    readers = {uid: TlogReader(p, source=uid) for uid, p in found.items()}
+
+    def send(f):
+        conns[f.source if per_uav else min(found)].write(f.frame)
+
+    try:
+        count = Player(send, args.speed).play(merged(readers.values()))
+    except KeyboardInterrupt:
+        return 130
+    finally:
+        for c in conns.values():
+            c.close()
+    bad = sum(r.bad_frames for r in readers.values())
+    print(f"replayed {count} frames from {len(found)} tlogs" + (f", skipped {bad} unreadable" if bad else ""),
+          file=sys.stderr)
     return 0

@@ -46,3 +46,29 @@ def test_no_unseeded_global_random_state():
             if needle in text and path.name != "test_layout.py":
                 offenders.append(f"{path.relative_to(ROOT)}: {needle}")
     assert not offenders
+
+
+
+def _imports_mavutil(path: Path) -> bool:
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import) and any(a.name.startswith("pymavlink.mavutil") for a in node.names):
+            return True
+        if isinstance(node, ast.ImportFrom) and node.module:
+            if node.module.startswith("pymavlink.mavutil"):
+                return True
+            if node.module == "pymavlink" and any(a.name == "mavutil" for a in node.names):
+                return True
+    return False
+
+
+_SOURCES = sorted(p for p in ROOT.glob("*/**/*.py") if ".venv" not in p.parts and "generated" not in p.parts)
+
+
+@pytest.mark.parametrize("path", _SOURCES, ids=lambda p: str(p.relative_to(ROOT)))
+def test_only_the_adapter_touches_pymavlink_globals(path):
+    if path.relative_to(ROOT) == Path("onboard/mavlink/adapter.py"):
+        assert _imports_mavutil(path)
+        return
+    assert not _imports_mavutil(path)
+    if path.name != "test_layout.py":
+        assert "MAVLINK20" not in path.read_text() and "MAVLINK_DIALECT" not in path.read_text()

@@ -1,0 +1,1 @@
+"""Our MAVLink dialect, the codec between link values and messages, and the one pymavlink adapter."""
