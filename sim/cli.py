@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import sys
 
-from onboard.measurements import MeasurementSetError, dump, load
 from onboard.mavlink import adapter
+from onboard.measurements import MeasurementSetError, dump, load
+from onboard.tlog_extract import tlogs_in
 
 from .frames import Player, TlogReader, merged
-from .recording import record, tlogs_in
+from .recording import record
 from .scenario import TRAJECTORIES, ScenarioConfig, generate
 from .vehicle import SimulatedVehicle
 

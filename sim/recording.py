@@ -1,4 +1,4 @@
-"""Record a scenario's vehicles into tlogs, and find the tlogs of a recording again.
+"""Record a scenario's vehicles into tlogs.
 
 A recording is a folder with ``uav<ID>.tlog`` per UAV and ``mission.json``, the
 scenario the vehicles flew: what every node knows before take-off (AOI, model,
@@ -7,20 +7,13 @@ each UAV's plan and radio), and the truth when there is one.
 
 from __future__ import annotations
 
-import re
 from pathlib import Path
 
 from onboard.measurements import MeasurementSet, dump
+from onboard.tlog_extract import MISSION_FILE, tlog_path
 
 from .frames import write_tlog
 from .vehicle import SimulatedVehicle, VehicleTiming
-
-MISSION_FILE = "mission.json"
-_TLOG = re.compile(r"uav(\d+)\.tlog$")
-
-
-def tlog_path(folder: str | Path, uav_id: int) -> Path:
-    return Path(folder) / f"uav{uav_id}.tlog"
 
 
 def record(mset: MeasurementSet, folder: str | Path, timing: VehicleTiming = VehicleTiming()) -> dict[int, int]:
@@ -32,12 +25,3 @@ def record(mset: MeasurementSet, folder: str | Path, timing: VehicleTiming = Veh
     dump(mset, folder / MISSION_FILE)
     return counts
 
-
-def tlogs_in(folder: str | Path) -> dict[int, Path]:
-    """``uav<ID>.tlog`` files of a folder by UAV id."""
-    found = {}
-    for p in sorted(Path(folder).iterdir()):
-        m = _TLOG.match(p.name)
-        if m:
-            found[int(m.group(1))] = p
-    return found

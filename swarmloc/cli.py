@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from onboard import estimate_cli
+from onboard import estimate_cli, measurements_cli
 from sim import cli as sim_cli
 
 
@@ -16,6 +16,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="swarmloc", description="Find a radio emitter with a drone cluster.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     estimate_cli.register(sub)
+    measurements_cli.register(sub)
     sim_cli.register(sub)
     return parser
 

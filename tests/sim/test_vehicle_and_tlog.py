@@ -6,7 +6,8 @@ import pytest
 
 from onboard.mavlink import adapter
 from sim.frames import Player, TimedFrame, TlogReader, merged, write_tlog
-from sim.recording import record, tlogs_in
+from onboard.tlog_extract import tlogs_in
+from sim.recording import record
 from sim.scenario import ScenarioConfig, generate
 from sim.vehicle import SimulatedVehicle, VehicleTiming
 
