@@ -26,8 +26,8 @@
       <entry value="6" name="SWARMLOC_METHOD_DEM"><description>Local estimates fused by scalar weights.</description></entry>
       <entry value="7" name="SWARMLOC_METHOD_AVG"><description>Plain average of local estimates.</description></entry>
     </enum>
-    <enum name="SWARMLOC_ENCODING" bitmask="true">
-      <description>How packed numbers are quantised. Bits 0-1: position elements (p); bits 2-3: weight elements (q).</description>
+    <enum name="SWARMLOC_ENCODING">
+      <description>How packed numbers are quantised: the sum of one position entry (bits 0-1) and, for binary16 weights, Q_FLOAT16 (bit 2). Not a bitmask: P_FLOAT32 is 0.</description>
       <entry value="0" name="SWARMLOC_ENCODING_P_FLOAT32"><description>Positions as IEEE 754 binary32.</description></entry>
       <entry value="1" name="SWARMLOC_ENCODING_P_FLOAT16"><description>Positions as IEEE 754 binary16.</description></entry>
       <entry value="2" name="SWARMLOC_ENCODING_P_FIXED"><description>Positions as signed p_bits-bit integers times the mission's resolution, around the mission origin.</description></entry>
@@ -57,7 +57,7 @@
       <field type="uint16_t" name="round">Round this iterate opens (0-based).</field>
       <field type="uint8_t" name="target_system">Receiving UAV's system id; 0 for every edge.</field>
       <field type="uint8_t" name="method" enum="SWARMLOC_METHOD">Method of the run.</field>
-      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING" display="bitmask">Quantisation of the packed fields.</field>
+      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING">Quantisation of the packed fields.</field>
       <field type="uint8_t" name="p_bits">Bits per position element.</field>
       <field type="uint8_t[12]" name="s_enu_m">Packed: the iterate, tau position elements, m ENU.</field>
     </message>
@@ -65,7 +65,7 @@
       <description>Edge to UAV 1: the local DMM iterate of a round.</description>
       <field type="uint16_t" name="round">Round answered.</field>
       <field type="uint8_t" name="target_system">UAV 1's system id.</field>
-      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING" display="bitmask">Quantisation of the packed fields.</field>
+      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING">Quantisation of the packed fields.</field>
       <field type="uint8_t" name="p_bits">Bits per position element.</field>
       <field type="uint8_t[12]" name="s_enu_m">Packed: the local iterate, tau position elements, m ENU.</field>
     </message>
@@ -73,7 +73,7 @@
       <description>Edge to UAV 1: the minimiser of the local convex surrogate of a DSCA round.</description>
       <field type="uint16_t" name="round">Round answered.</field>
       <field type="uint8_t" name="target_system">UAV 1's system id.</field>
-      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING" display="bitmask">Quantisation of the packed fields.</field>
+      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING">Quantisation of the packed fields.</field>
       <field type="uint8_t" name="p_bits">Bits per position element.</field>
       <field type="uint8_t[12]" name="s_enu_m">Packed: the surrogate minimiser, tau position elements, m ENU.</field>
     </message>
@@ -81,28 +81,28 @@
       <description>Edge to UAV 1: Gauss-Newton gradient and information at the broadcast iterate of a DGN round.</description>
       <field type="uint16_t" name="round">Round answered.</field>
       <field type="uint8_t" name="target_system">UAV 1's system id.</field>
-      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING" display="bitmask">Quantisation of the packed fields.</field>
+      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING">Quantisation of the packed fields.</field>
       <field type="uint8_t" name="p_bits">Bits per element (a float width: 16 or 32).</field>
       <field type="uint8_t[36]" name="gradient_per_km_hessian_per_km2">Packed: tau gradient elements (1/km), then the tau(tau+1)/2 upper-triangle elements of the information (1/km^2), row by row.</field>
     </message>
     <message id="51005" name="SWARMLOC_DEF_ESTIMATE">
       <description>Edge to UAV 1: the local estimate and the local Fisher information evaluated there (DEF).</description>
       <field type="uint8_t" name="target_system">UAV 1's system id.</field>
-      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING" display="bitmask">Quantisation of the packed fields.</field>
+      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING">Quantisation of the packed fields.</field>
       <field type="uint8_t" name="p_bits">Bits per position element.</field>
       <field type="uint8_t[36]" name="estimate_m_fim_per_km2">Packed: tau position elements (m ENU), then the tau(tau+1)/2 upper-triangle FIM elements (1/km^2) as weight elements.</field>
     </message>
     <message id="51006" name="SWARMLOC_DEM_ESTIMATE">
       <description>Edge to UAV 1: the local estimate and its scalar weight 1/tr(F^-1) (DEM).</description>
       <field type="uint8_t" name="target_system">UAV 1's system id.</field>
-      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING" display="bitmask">Quantisation of the packed fields.</field>
+      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING">Quantisation of the packed fields.</field>
       <field type="uint8_t" name="p_bits">Bits per position element.</field>
       <field type="uint8_t[16]" name="estimate_m_weight_per_km2">Packed: tau position elements (m ENU), then the weight (1/km^2) as a weight element.</field>
     </message>
     <message id="51007" name="SWARMLOC_LOCAL_ESTIMATE">
       <description>Edge to UAV 1: the local estimate alone (average fusion).</description>
       <field type="uint8_t" name="target_system">UAV 1's system id.</field>
-      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING" display="bitmask">Quantisation of the packed fields.</field>
+      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING">Quantisation of the packed fields.</field>
       <field type="uint8_t" name="p_bits">Bits per position element.</field>
       <field type="uint8_t[12]" name="s_enu_m">Packed: the local estimate, tau position elements, m ENU.</field>
     </message>
@@ -111,7 +111,7 @@
       <field type="uint16_t" name="first_index">Index of the chunk's first sample among the sender's samples.</field>
       <field type="uint16_t" name="total">Number of samples the sender forwards in all.</field>
       <field type="uint8_t" name="target_system">UAV 1's system id.</field>
-      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING" display="bitmask">Quantisation of the packed fields.</field>
+      <field type="uint8_t" name="encoding" enum="SWARMLOC_ENCODING">Quantisation of the packed fields.</field>
       <field type="uint8_t" name="p_bits">Bits per element.</field>
       <field type="uint8_t" name="count">Samples in this chunk.</field>
       <field type="uint8_t[240]" name="samples_enu_m_rss_dbm">Packed: per sample, 3 position elements (m ENU) then its power (dBm), each at p bits.</field>

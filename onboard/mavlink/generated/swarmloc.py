@@ -382,7 +382,7 @@ enums["SWARMLOC_METHOD"][8] = EnumEntry("SWARMLOC_METHOD_ENUM_END", """""")
 
 # SWARMLOC_ENCODING
 enums["SWARMLOC_ENCODING"] = Enum()
-enums["SWARMLOC_ENCODING"].bitmask = True
+enums["SWARMLOC_ENCODING"].bitmask = False
 SWARMLOC_ENCODING_P_FLOAT32 = 0
 enums["SWARMLOC_ENCODING"][0] = EnumEntry("SWARMLOC_ENCODING_P_FLOAT32", """Positions as IEEE 754 binary32.""")
 SWARMLOC_ENCODING_P_FLOAT16 = 1
@@ -6647,7 +6647,7 @@ class MAVLink_swarmloc_position_broadcast_message(MAVLink_message):
     fieldnames = ["round", "target_system", "method", "encoding", "p_bits", "s_enu_m"]
     ordered_fieldnames = ["round", "target_system", "method", "encoding", "p_bits", "s_enu_m"]
     fieldtypes = ["uint16_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
-    fielddisplays_by_name: Dict[str, str] = {"encoding": "bitmask"}
+    fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {"method": "SWARMLOC_METHOD", "encoding": "SWARMLOC_ENCODING"}
     fieldunits_by_name: Dict[str, str] = {}
     native_format = bytearray(b"<HBBBBB")
@@ -6690,7 +6690,7 @@ class MAVLink_swarmloc_dmm_update_message(MAVLink_message):
     fieldnames = ["round", "target_system", "encoding", "p_bits", "s_enu_m"]
     ordered_fieldnames = ["round", "target_system", "encoding", "p_bits", "s_enu_m"]
     fieldtypes = ["uint16_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
-    fielddisplays_by_name: Dict[str, str] = {"encoding": "bitmask"}
+    fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {"encoding": "SWARMLOC_ENCODING"}
     fieldunits_by_name: Dict[str, str] = {}
     native_format = bytearray(b"<HBBBB")
@@ -6733,7 +6733,7 @@ class MAVLink_swarmloc_dsca_update_message(MAVLink_message):
     fieldnames = ["round", "target_system", "encoding", "p_bits", "s_enu_m"]
     ordered_fieldnames = ["round", "target_system", "encoding", "p_bits", "s_enu_m"]
     fieldtypes = ["uint16_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
-    fielddisplays_by_name: Dict[str, str] = {"encoding": "bitmask"}
+    fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {"encoding": "SWARMLOC_ENCODING"}
     fieldunits_by_name: Dict[str, str] = {}
     native_format = bytearray(b"<HBBBB")
@@ -6776,7 +6776,7 @@ class MAVLink_swarmloc_dgn_terms_message(MAVLink_message):
     fieldnames = ["round", "target_system", "encoding", "p_bits", "gradient_per_km_hessian_per_km2"]
     ordered_fieldnames = ["round", "target_system", "encoding", "p_bits", "gradient_per_km_hessian_per_km2"]
     fieldtypes = ["uint16_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
-    fielddisplays_by_name: Dict[str, str] = {"encoding": "bitmask"}
+    fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {"encoding": "SWARMLOC_ENCODING"}
     fieldunits_by_name: Dict[str, str] = {}
     native_format = bytearray(b"<HBBBB")
@@ -6819,7 +6819,7 @@ class MAVLink_swarmloc_def_estimate_message(MAVLink_message):
     fieldnames = ["target_system", "encoding", "p_bits", "estimate_m_fim_per_km2"]
     ordered_fieldnames = ["target_system", "encoding", "p_bits", "estimate_m_fim_per_km2"]
     fieldtypes = ["uint8_t", "uint8_t", "uint8_t", "uint8_t"]
-    fielddisplays_by_name: Dict[str, str] = {"encoding": "bitmask"}
+    fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {"encoding": "SWARMLOC_ENCODING"}
     fieldunits_by_name: Dict[str, str] = {}
     native_format = bytearray(b"<BBBB")
@@ -6861,7 +6861,7 @@ class MAVLink_swarmloc_dem_estimate_message(MAVLink_message):
     fieldnames = ["target_system", "encoding", "p_bits", "estimate_m_weight_per_km2"]
     ordered_fieldnames = ["target_system", "encoding", "p_bits", "estimate_m_weight_per_km2"]
     fieldtypes = ["uint8_t", "uint8_t", "uint8_t", "uint8_t"]
-    fielddisplays_by_name: Dict[str, str] = {"encoding": "bitmask"}
+    fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {"encoding": "SWARMLOC_ENCODING"}
     fieldunits_by_name: Dict[str, str] = {}
     native_format = bytearray(b"<BBBB")
@@ -6902,7 +6902,7 @@ class MAVLink_swarmloc_local_estimate_message(MAVLink_message):
     fieldnames = ["target_system", "encoding", "p_bits", "s_enu_m"]
     ordered_fieldnames = ["target_system", "encoding", "p_bits", "s_enu_m"]
     fieldtypes = ["uint8_t", "uint8_t", "uint8_t", "uint8_t"]
-    fielddisplays_by_name: Dict[str, str] = {"encoding": "bitmask"}
+    fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {"encoding": "SWARMLOC_ENCODING"}
     fieldunits_by_name: Dict[str, str] = {}
     native_format = bytearray(b"<BBBB")
@@ -6943,7 +6943,7 @@ class MAVLink_swarmloc_raw_samples_message(MAVLink_message):
     fieldnames = ["first_index", "total", "target_system", "encoding", "p_bits", "count", "samples_enu_m_rss_dbm"]
     ordered_fieldnames = ["first_index", "total", "target_system", "encoding", "p_bits", "count", "samples_enu_m_rss_dbm"]
     fieldtypes = ["uint16_t", "uint16_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t", "uint8_t"]
-    fielddisplays_by_name: Dict[str, str] = {"encoding": "bitmask"}
+    fielddisplays_by_name: Dict[str, str] = {}
     fieldenums_by_name: Dict[str, str] = {"encoding": "SWARMLOC_ENCODING"}
     fieldunits_by_name: Dict[str, str] = {}
     native_format = bytearray(b"<HHBBBBB")
