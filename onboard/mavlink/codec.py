@@ -426,6 +426,32 @@ class FusedTarget:
     air_bytes: int
 
 
+#: Node states of SWARMLOC_NODE_STATUS, in the order a run goes through them.
+NODE_STATES = ("collecting", "ready", "running", "done", "failed")
+
+
+@dataclass(frozen=True)
+class NodeStatus:
+    """A node's state for its peers and the ground station (SWARMLOC_NODE_STATUS).
+
+    ``sender`` comes from the frame header on decode and must be the codec's own
+    system on encode. ``lat_deg``/``lon_deg``/``alt_m`` are None until the node has
+    a fix. ``rejected`` saturates at 65535.
+    """
+
+    sender: int
+    state: str
+    method: str
+    samples: int
+    samples_planned: int
+    round: int
+    rejected: int = 0
+    time_boot_ms: int = 0
+    lat_deg: float | None = None
+    lon_deg: float | None = None
+    alt_m: float | None = None
+
+
 @dataclass(frozen=True, eq=False)
 class RawSamplesChunk:
     """One SWARMLOC_RAW_SAMPLES frame: samples ``first_index`` .. ``first_index + count - 1`` of ``total``."""
@@ -712,6 +738,8 @@ class Codec:
             return [self._encode_rss(value)]
         if isinstance(value, FusedTarget):
             return [self._encode_fused(value)]
+        if isinstance(value, NodeStatus):
+            return [self._encode_status(value)]
         raise TypeError(f"no SWARMLOC message carries a {type(value).__name__}")
 
     def _check_sender(self, value) -> None:
@@ -837,6 +865,30 @@ class Codec:
         )
         return self._pack(msg, 0)
 
+    def _encode_status(self, value: NodeStatus) -> Encoded:
+        self._check_sender(value)
+        if value.state not in NODE_STATES:
+            raise EncodeError(f"NodeStatus.state {value.state!r} is not one of {', '.join(NODE_STATES)}")
+        if value.method not in METHODS:
+            raise EncodeError(f"NodeStatus.method {value.method!r} is not one of {', '.join(METHODS)}")
+        fix = (value.lat_deg, value.lon_deg, value.alt_m)
+        if any(x is None for x in fix) and not all(x is None for x in fix):
+            raise EncodeError(f"NodeStatus: lat_deg, lon_deg and alt_m go together, got {fix}")
+        has_fix = fix[0] is not None
+        msg = _d.MAVLink_swarmloc_node_status_message(
+            time_boot_ms=_uint("NodeStatus.time_boot_ms", value.time_boot_ms, 32),
+            lat=_degE7("NodeStatus.lat_deg", value.lat_deg, 90.0) if has_fix else 0,
+            lon=_degE7("NodeStatus.lon_deg", value.lon_deg, 180.0) if has_fix else 0,
+            alt=_scaled_int32("NodeStatus.alt_m", value.alt_m, 1000.0, "m") if has_fix else 0,
+            samples=_uint("NodeStatus.samples", value.samples, 16),
+            samples_planned=_uint("NodeStatus.samples_planned", value.samples_planned, 16),
+            round=_uint("NodeStatus.round", value.round, 16),
+            rejected=min(_uint("NodeStatus.rejected", value.rejected, 64), 0xFFFF),
+            state=NODE_STATES.index(value.state), method=METHODS[value.method],
+            flags=_d.SWARMLOC_NODE_FLAGS_POSITION_VALID if has_fix else 0,
+        )
+        return self._pack(msg, 0)
+
     # -- decode
 
     def decode(self, msg):
@@ -858,6 +910,8 @@ class Codec:
             return self._decode_rss(msg)
         if name == "SWARMLOC_FUSED_TARGET":
             return self._decode_fused(msg)
+        if name == "SWARMLOC_NODE_STATUS":
+            return self._decode_status(msg)
         raise DecodeError(f"{name} is not a message this codec decodes")
 
     def _check_encoding(self, msg) -> None:
@@ -946,6 +1000,22 @@ class Codec:
         if noise_valid:
             _finite_or_raise("SWARMLOC_RSS_SAMPLE.noise_dbm", msg.noise_dbm)
         return RssSample(msg.time_usec, float(msg.rss_dbm), float(msg.noise_dbm) if noise_valid else None)
+
+    def _decode_status(self, msg) -> NodeStatus:
+        t = "SWARMLOC_NODE_STATUS"
+        if msg.flags & ~_d.SWARMLOC_NODE_FLAGS_POSITION_VALID:
+            raise DecodeError(f"{t}: unknown flags 0x{msg.flags:02x}")
+        if msg.state >= len(NODE_STATES):
+            raise DecodeError(f"{t}: unknown state {msg.state}")
+        has_fix = bool(msg.flags & _d.SWARMLOC_NODE_FLAGS_POSITION_VALID)
+        if has_fix and (abs(msg.lat) > 90 * 10**7 or abs(msg.lon) > 180 * 10**7):
+            raise DecodeError(f"{t}: lat {msg.lat} / lon {msg.lon} degE7 is not on the globe")
+        return NodeStatus(
+            sender=self._sender(msg), state=NODE_STATES[msg.state], method=method_name(msg.method), samples=msg.samples,
+            samples_planned=msg.samples_planned, round=msg.round, rejected=msg.rejected, time_boot_ms=msg.time_boot_ms,
+            lat_deg=msg.lat / 1e7 if has_fix else None, lon_deg=msg.lon / 1e7 if has_fix else None,
+            alt_m=msg.alt / 1000.0 if has_fix else None,
+        )
 
     def _decode_fused(self, msg) -> FusedTarget:
         t = "SWARMLOC_FUSED_TARGET"

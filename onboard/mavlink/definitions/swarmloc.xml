@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!--
-  swarmloc's MAVLink 2 dialect. Message ids 51000-51009 are free in pymavlink's
+  swarmloc's MAVLink 2 dialect. Message ids 51000-51010 are free in pymavlink's
   "all" dialect (a test checks it). Every field that exists may only be added to
   as an extension: renaming or retyping one changes the message's CRC_EXTRA and
   a peer with the old XML drops every frame.
@@ -42,6 +42,18 @@
     <enum name="SWARMLOC_RSS_FLAGS" bitmask="true">
       <description>Validity of the optional RSS sample fields.</description>
       <entry value="1" name="SWARMLOC_RSS_FLAGS_NOISE_VALID"><description>noise_dbm holds the receiver noise floor.</description></entry>
+    </enum>
+    <enum name="SWARMLOC_NODE_STATE">
+      <description>Where a cluster node is in its run.</description>
+      <entry value="0" name="SWARMLOC_NODE_STATE_COLLECTING"><description>Flying its leg and collecting samples.</description></entry>
+      <entry value="1" name="SWARMLOC_NODE_STATE_READY"><description>Has every planned sample; waiting for the protocol.</description></entry>
+      <entry value="2" name="SWARMLOC_NODE_STATE_RUNNING"><description>Taking part in the method's rounds.</description></entry>
+      <entry value="3" name="SWARMLOC_NODE_STATE_DONE"><description>The run is over (UAV 1: the final fix is sent).</description></entry>
+      <entry value="4" name="SWARMLOC_NODE_STATE_FAILED"><description>Cannot take part: its samples or its autopilot stream are unusable.</description></entry>
+    </enum>
+    <enum name="SWARMLOC_NODE_FLAGS" bitmask="true">
+      <description>Validity of NODE_STATUS fields.</description>
+      <entry value="1" name="SWARMLOC_NODE_FLAGS_POSITION_VALID"><description>lat, lon, alt hold the node's last accepted fix.</description></entry>
     </enum>
   </enums>
   <messages>
@@ -132,6 +144,20 @@
       <field type="uint8_t" name="flags" enum="SWARMLOC_FUSED_FLAGS" display="bitmask">State of the fix.</field>
       <field type="uint8_t" name="contributors_count">Number of UAVs whose data is in the fix.</field>
       <field type="uint8_t[32]" name="contributors">Bitmask of contributing system ids: bit (id mod 8) of byte (id / 8).</field>
+    </message>
+    <message id="51010" name="SWARMLOC_NODE_STATUS">
+      <description>Every node, about once a second, on the cluster link; UAV 1 relays them to the ground station.</description>
+      <field type="uint32_t" name="time_boot_ms" units="ms">Autopilot boot time of the last accepted fix.</field>
+      <field type="int32_t" name="lat" units="degE7">Latitude of the last accepted fix (WGS84).</field>
+      <field type="int32_t" name="lon" units="degE7">Longitude of the last accepted fix (WGS84).</field>
+      <field type="int32_t" name="alt" units="mm">Altitude of the last accepted fix (MSL).</field>
+      <field type="uint16_t" name="samples">RSS samples collected.</field>
+      <field type="uint16_t" name="samples_planned">RSS samples in the mission plan.</field>
+      <field type="uint16_t" name="round">Last round taken part in.</field>
+      <field type="uint16_t" name="rejected">Autopilot messages rejected by the intake so far (saturates).</field>
+      <field type="uint8_t" name="state" enum="SWARMLOC_NODE_STATE">Where the node is.</field>
+      <field type="uint8_t" name="method" enum="SWARMLOC_METHOD">Method of the run.</field>
+      <field type="uint8_t" name="flags" enum="SWARMLOC_NODE_FLAGS" display="bitmask">Validity of the fields.</field>
     </message>
   </messages>
 </mavlink>

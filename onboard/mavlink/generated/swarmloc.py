@@ -414,6 +414,30 @@ enums["SWARMLOC_RSS_FLAGS"][1] = EnumEntry("SWARMLOC_RSS_FLAGS_NOISE_VALID", """
 SWARMLOC_RSS_FLAGS_ENUM_END = 2
 enums["SWARMLOC_RSS_FLAGS"][2] = EnumEntry("SWARMLOC_RSS_FLAGS_ENUM_END", """""")
 
+# SWARMLOC_NODE_STATE
+enums["SWARMLOC_NODE_STATE"] = Enum()
+enums["SWARMLOC_NODE_STATE"].bitmask = False
+SWARMLOC_NODE_STATE_COLLECTING = 0
+enums["SWARMLOC_NODE_STATE"][0] = EnumEntry("SWARMLOC_NODE_STATE_COLLECTING", """Flying its leg and collecting samples.""")
+SWARMLOC_NODE_STATE_READY = 1
+enums["SWARMLOC_NODE_STATE"][1] = EnumEntry("SWARMLOC_NODE_STATE_READY", """Has every planned sample; waiting for the protocol.""")
+SWARMLOC_NODE_STATE_RUNNING = 2
+enums["SWARMLOC_NODE_STATE"][2] = EnumEntry("SWARMLOC_NODE_STATE_RUNNING", """Taking part in the method's rounds.""")
+SWARMLOC_NODE_STATE_DONE = 3
+enums["SWARMLOC_NODE_STATE"][3] = EnumEntry("SWARMLOC_NODE_STATE_DONE", """The run is over (UAV 1: the final fix is sent).""")
+SWARMLOC_NODE_STATE_FAILED = 4
+enums["SWARMLOC_NODE_STATE"][4] = EnumEntry("SWARMLOC_NODE_STATE_FAILED", """Cannot take part: its samples or its autopilot stream are unusable.""")
+SWARMLOC_NODE_STATE_ENUM_END = 5
+enums["SWARMLOC_NODE_STATE"][5] = EnumEntry("SWARMLOC_NODE_STATE_ENUM_END", """""")
+
+# SWARMLOC_NODE_FLAGS
+enums["SWARMLOC_NODE_FLAGS"] = Enum()
+enums["SWARMLOC_NODE_FLAGS"].bitmask = True
+SWARMLOC_NODE_FLAGS_POSITION_VALID = 1
+enums["SWARMLOC_NODE_FLAGS"][1] = EnumEntry("SWARMLOC_NODE_FLAGS_POSITION_VALID", """lat, lon, alt hold the node's last accepted fix.""")
+SWARMLOC_NODE_FLAGS_ENUM_END = 2
+enums["SWARMLOC_NODE_FLAGS"][2] = EnumEntry("SWARMLOC_NODE_FLAGS_ENUM_END", """""")
+
 # HL_FAILURE_FLAG
 enums["HL_FAILURE_FLAG"] = Enum()
 enums["HL_FAILURE_FLAG"].bitmask = True
@@ -6382,6 +6406,7 @@ MAVLINK_MSG_ID_SWARMLOC_DEM_ESTIMATE = 51006
 MAVLINK_MSG_ID_SWARMLOC_LOCAL_ESTIMATE = 51007
 MAVLINK_MSG_ID_SWARMLOC_RAW_SAMPLES = 51008
 MAVLINK_MSG_ID_SWARMLOC_FUSED_TARGET = 51009
+MAVLINK_MSG_ID_SWARMLOC_NODE_STATUS = 51010
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -7027,6 +7052,55 @@ class MAVLink_swarmloc_fused_target_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_swarmloc_fused_target_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_swarmloc_node_status_message(MAVLink_message):
+    """
+    Every node, about once a second, on the cluster link; UAV 1 relays
+    them to the ground station.
+    """
+
+    id = MAVLINK_MSG_ID_SWARMLOC_NODE_STATUS
+    msgname = "SWARMLOC_NODE_STATUS"
+    fieldnames = ["time_boot_ms", "lat", "lon", "alt", "samples", "samples_planned", "round", "rejected", "state", "method", "flags"]
+    ordered_fieldnames = ["time_boot_ms", "lat", "lon", "alt", "samples", "samples_planned", "round", "rejected", "state", "method", "flags"]
+    fieldtypes = ["uint32_t", "int32_t", "int32_t", "int32_t", "uint16_t", "uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {"flags": "bitmask"}
+    fieldenums_by_name: Dict[str, str] = {"state": "SWARMLOC_NODE_STATE", "method": "SWARMLOC_METHOD", "flags": "SWARMLOC_NODE_FLAGS"}
+    fieldunits_by_name: Dict[str, str] = {"time_boot_ms": "ms", "lat": "degE7", "lon": "degE7", "alt": "mm"}
+    native_format = bytearray(b"<IiiiHHHHBBB")
+    orders = [0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10]
+    lengths = [1, 1, 1, 1, 1, 1, 1, 1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]
+    crc_extra = 39
+    unpacker = struct.Struct("<IiiiHHHHBBB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, time_boot_ms: int, lat: int, lon: int, alt: int, samples: int, samples_planned: int, round: int, rejected: int, state: int, method: int, flags: int):
+        MAVLink_message.__init__(self, MAVLink_swarmloc_node_status_message.id, MAVLink_swarmloc_node_status_message.msgname)
+        self._fieldnames = MAVLink_swarmloc_node_status_message.fieldnames
+        self._instance_field = MAVLink_swarmloc_node_status_message.instance_field
+        self._instance_offset = MAVLink_swarmloc_node_status_message.instance_offset
+        self.time_boot_ms = time_boot_ms
+        self.lat = lat
+        self.lon = lon
+        self.alt = alt
+        self.samples = samples
+        self.samples_planned = samples_planned
+        self.round = round
+        self.rejected = rejected
+        self.state = state
+        self.method = method
+        self.flags = flags
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.time_boot_ms, self.lat, self.lon, self.alt, self.samples, self.samples_planned, self.round, self.rejected, self.state, self.method, self.flags), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_swarmloc_node_status_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -17112,6 +17186,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_SWARMLOC_LOCAL_ESTIMATE: MAVLink_swarmloc_local_estimate_message,
     MAVLINK_MSG_ID_SWARMLOC_RAW_SAMPLES: MAVLink_swarmloc_raw_samples_message,
     MAVLINK_MSG_ID_SWARMLOC_FUSED_TARGET: MAVLink_swarmloc_fused_target_message,
+    MAVLINK_MSG_ID_SWARMLOC_NODE_STATUS: MAVLink_swarmloc_node_status_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -18005,6 +18080,46 @@ class MAVLink(object):
 
         """
         self.send(self.swarmloc_fused_target_encode(time_usec, lat, lon, alt, enu_m, covariance_enu_m2, paper_bits, payload_bits, air_bytes, round, method, flags, contributors_count, contributors), force_mavlink1=force_mavlink1)
+
+    def swarmloc_node_status_encode(self, time_boot_ms: int, lat: int, lon: int, alt: int, samples: int, samples_planned: int, round: int, rejected: int, state: int, method: int, flags: int) -> MAVLink_swarmloc_node_status_message:
+        """
+        Every node, about once a second, on the cluster link; UAV 1 relays
+        them to the ground station.
+
+        time_boot_ms              : Autopilot boot time of the last accepted fix. [ms] (type:uint32_t)
+        lat                       : Latitude of the last accepted fix (WGS84). [degE7] (type:int32_t)
+        lon                       : Longitude of the last accepted fix (WGS84). [degE7] (type:int32_t)
+        alt                       : Altitude of the last accepted fix (MSL). [mm] (type:int32_t)
+        samples                   : RSS samples collected. (type:uint16_t)
+        samples_planned           : RSS samples in the mission plan. (type:uint16_t)
+        round                     : Last round taken part in. (type:uint16_t)
+        rejected                  : Autopilot messages rejected by the intake so far (saturates). (type:uint16_t)
+        state                     : Where the node is. (type:uint8_t, values:SWARMLOC_NODE_STATE)
+        method                    : Method of the run. (type:uint8_t, values:SWARMLOC_METHOD)
+        flags                     : Validity of the fields. (type:uint8_t, values:SWARMLOC_NODE_FLAGS)
+
+        """
+        return MAVLink_swarmloc_node_status_message(time_boot_ms, lat, lon, alt, samples, samples_planned, round, rejected, state, method, flags)
+
+    def swarmloc_node_status_send(self, time_boot_ms: int, lat: int, lon: int, alt: int, samples: int, samples_planned: int, round: int, rejected: int, state: int, method: int, flags: int, force_mavlink1: bool = False) -> None:
+        """
+        Every node, about once a second, on the cluster link; UAV 1 relays
+        them to the ground station.
+
+        time_boot_ms              : Autopilot boot time of the last accepted fix. [ms] (type:uint32_t)
+        lat                       : Latitude of the last accepted fix (WGS84). [degE7] (type:int32_t)
+        lon                       : Longitude of the last accepted fix (WGS84). [degE7] (type:int32_t)
+        alt                       : Altitude of the last accepted fix (MSL). [mm] (type:int32_t)
+        samples                   : RSS samples collected. (type:uint16_t)
+        samples_planned           : RSS samples in the mission plan. (type:uint16_t)
+        round                     : Last round taken part in. (type:uint16_t)
+        rejected                  : Autopilot messages rejected by the intake so far (saturates). (type:uint16_t)
+        state                     : Where the node is. (type:uint8_t, values:SWARMLOC_NODE_STATE)
+        method                    : Method of the run. (type:uint8_t, values:SWARMLOC_METHOD)
+        flags                     : Validity of the fields. (type:uint8_t, values:SWARMLOC_NODE_FLAGS)
+
+        """
+        self.send(self.swarmloc_node_status_encode(time_boot_ms, lat, lon, alt, samples, samples_planned, round, rejected, state, method, flags), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

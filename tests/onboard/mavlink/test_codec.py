@@ -30,6 +30,8 @@ from onboard.mavlink.codec import (
     EncodeError,
     FusedTarget,
     IncompleteChunks,
+    NODE_STATES,
+    NodeStatus,
     Quantiser,
     RawSamplesChunk,
     RssSample,
@@ -368,6 +370,56 @@ def test_fused_targets_round_trip(
     assert back.contributors == tuple(sorted(contributors))
     assert (back.paper_bits, back.payload_bits, back.air_bytes) == tuple(counts)
     assert encoded[0].payload_bits == 0
+
+
+@PROPERTY
+@given(
+    state=st.sampled_from(NODE_STATES),
+    method=st.sampled_from(sorted(METHODS)),
+    counts=st.lists(st.integers(0, 65535), min_size=3, max_size=3),
+    rejected=st.integers(0, 2**40),
+    time_boot_ms=st.integers(0, 2**32 - 1),
+    fix=st.none() | st.tuples(st.floats(-90, 90), st.floats(-180, 180), st.floats(-2_000_000, 2_000_000)),
+)
+def test_node_status_round_trips(state, method, counts, rejected, time_boot_ms, fix):
+    codec = Codec(Quantiser(), 2, EDGE, CENTRAL, "def")
+    lat, lon, alt = (None, None, None) if fix is None else fix
+    value = NodeStatus(EDGE, state, method, *counts, rejected, time_boot_ms, lat, lon, alt)
+    encoded, (back,) = through_the_air(codec, Codec(Quantiser(), 2, CENTRAL, CENTRAL, "def"), value)
+    assert (back.sender, back.state, back.method) == (EDGE, state, method)
+    assert (back.samples, back.samples_planned, back.round) == tuple(counts)
+    assert back.rejected == min(rejected, 65535) and back.time_boot_ms == time_boot_ms
+    if fix is None:
+        assert (back.lat_deg, back.lon_deg, back.alt_m) == (None, None, None)
+    else:
+        assert abs(back.lat_deg - lat) <= 0.5e-7 + 1e-12 and abs(back.lon_deg - lon) <= 0.5e-7 + 1e-12
+        assert abs(back.alt_m - alt) <= 0.5e-3 + 1e-9
+    assert encoded[0].payload_bits == 0
+
+
+@pytest.mark.parametrize("changes, match", [
+    ({"state": "asleep"}, "state"),
+    ({"method": "guess"}, "method"),
+    ({"sender": CENTRAL}, "sender"),
+    ({"lat_deg": 91.0, "lon_deg": 0.0, "alt_m": 0.0}, "lat_deg"),
+    ({"lat_deg": 1.0}, "go together"),
+    ({"samples": 70000}, "samples"),
+])
+def test_node_statuses_that_cannot_travel(changes, match):
+    base = dict(sender=EDGE, state="ready", method="dmm", samples=8, samples_planned=8, round=0)
+    with pytest.raises(EncodeError, match=match):
+        Codec(Quantiser(), 2, EDGE, CENTRAL, "dmm").encode(NodeStatus(**(base | changes)))
+
+
+def test_garbage_node_statuses_do_not_decode():
+    receiver = Codec(Quantiser(), 2, CENTRAL, CENTRAL, "dmm")
+    for fields, match in [({"state": 9}, "state"), ({"flags": 2}, "flags"), ({"lat": 91 * 10**7, "flags": 1}, "globe")]:
+        msg = d.MAVLink_swarmloc_node_status_message(**({
+            "time_boot_ms": 0, "lat": 0, "lon": 0, "alt": 0, "samples": 0, "samples_planned": 8, "round": 0,
+            "rejected": 0, "state": 0, "method": 2, "flags": 0} | fields))
+        frame = msg.pack(adapter.packer(EDGE))
+        with pytest.raises(DecodeError, match=match):
+            receiver.decode(adapter.packer(99).parse_buffer(frame)[0])
 
 
 def test_the_cores_own_link_values_cross():
