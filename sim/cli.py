@@ -9,6 +9,7 @@ from onboard.mavlink import adapter
 from onboard.measurements import MeasurementSetError, dump, load
 from onboard.tlog_extract import tlogs_in
 
+from . import radio_cli
 from .frames import Player, TlogReader, merged
 from .recording import record
 from .scenario import TRAJECTORIES, ScenarioConfig, generate
@@ -56,6 +57,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--to", required=True, metavar="URL", help="where to send, e.g. udpout:127.0.0.1:14550")
     p.add_argument("--speed", type=_positive, default=1.0, help="clock speed-up (1)")
     p.set_defaults(handler=_vehicle, parser=p)
+
+    radio_cli.register(sim_sub)
 
     p = sub.add_parser("replay", help="play a recording's tlogs onto MAVLink URLs at their recorded pace")
     p.add_argument("folder", metavar="DIR", help="folder with uav<ID>.tlog files")
