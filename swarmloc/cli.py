@@ -8,8 +8,11 @@ from __future__ import annotations
 import argparse
 import sys
 
+from groundstation import cli as groundstation_cli
 from onboard import estimate_cli, measurements_cli
+from onboard.node import cli as node_cli
 from sim import cli as sim_cli
+from sim import demo
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -17,7 +20,10 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     estimate_cli.register(sub)
     measurements_cli.register(sub)
+    node_cli.register(sub)
     sim_cli.register(sub)
+    demo.register(sub)
+    groundstation_cli.register(sub)
     return parser
 
 

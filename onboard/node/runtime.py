@@ -1,0 +1,249 @@
+"""One cluster node: its autopilot intake, its protocol role and its links, on one loop.
+
+A :class:`Node` owns nothing global. It is built from parts passed to its
+constructor (the plan, the method's protocol role, the codec, the intake, the
+links and the clock) and advances with :meth:`Node.step`, which reads what has
+arrived, lets the protocol act on the time, and sends the node's status about
+once a second. :meth:`Node.run` repeats ``step`` until the run is over.
+
+A node is ready when its sample store holds every sample of its plan, or, when
+the autopilot has gone quiet for ``idle_ready_s`` with at least ``tau + 1``
+samples, with those it has (a sample lost on the autopilot link must not stall
+the cluster). UAV 1 relays every node status it hears, and its own, to the ground
+station, next to its fused fixes.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from dataclasses import dataclass, replace
+from typing import Callable
+
+from ..intake import PositionIntake
+from ..mavlink import adapter
+from ..mavlink.codec import Codec, DecodeError, EncodeError, FusedTarget, NodeStatus
+from .links import Link, wait_readable
+from .plan import NodePlan
+from .protocol import DONE, FAILED, CentralProtocol, EdgeProtocol, Fix
+
+
+class ClusterSender:
+    """Puts link values on the cluster link through the node's codec."""
+
+    def __init__(self, codec: Codec, cluster: Link):
+        self.codec = codec
+        self.cluster = cluster
+
+    def send(self, value) -> int:
+        """Send ``value``; the bytes it took on air."""
+        air = 0
+        for e in self.codec.encode(value):
+            self.cluster.write(e.frame)
+            air += len(e.frame)
+        return air
+
+
+class FixPublisher:
+    """UAV 1's fused fixes to the ground station, in lat/lon/alt and ENU with a covariance.
+
+    The fix is stamped with the autopilot's boot time of the last accepted position,
+    the clock every sample of the run is on.
+    """
+
+    def __init__(self, codec: Codec, plan: NodePlan, gcs: Link | None, intake: PositionIntake):
+        self.codec = codec
+        self.plan = plan
+        self.gcs = gcs
+        self.intake = intake
+
+    def publish(self, fix: Fix) -> None:
+        if self.gcs is None:
+            return
+        enu = self.plan.mission.geometry.lift(fix.s_enu_m)
+        lat, lon, alt = self.plan.to_geodetic(enu)
+        times = self.intake.fix_times_s
+        target = FusedTarget(
+            time_usec=int(round(times[-1] * 1e6)) if times.size else 0, enu_m=enu, lat_deg=lat, lon_deg=lon,
+            alt_m=alt, covariance_enu_m2=self.plan.covariance_enu_m2(fix.s_enu_m), method=self.codec.method,
+            round=fix.rounds_done, final=fix.final, partial=fix.partial, contributors=fix.contributors,
+            paper_bits=fix.spent.paper_bits, payload_bits=fix.spent.payload_bits, air_bytes=fix.spent.air_bytes,
+        )
+        try:
+            (frame,) = self.codec.encode(target)
+        except EncodeError:
+            # A covariance too large for float32 must not cost the fix itself.
+            (frame,) = self.codec.encode(replace(target, covariance_enu_m2=None))
+        self.gcs.write(frame.frame)
+
+
+@dataclass(frozen=True)
+class NodeTiming:
+    status_period_s: float = 1.0
+    idle_ready_s: float = 5.0
+    #: How long UAV 1 keeps repeating its DONE status after the final fix, so every edge hears it.
+    linger_s: float = 0.5
+    poll_s: float = 0.02
+
+
+class Node:
+    def __init__(
+        self,
+        uav_id: int,
+        plan: NodePlan,
+        protocol: EdgeProtocol | CentralProtocol,
+        codec: Codec,
+        intake: PositionIntake,
+        autopilot: Link,
+        cluster: Link,
+        gcs: Link | None,
+        clock: Callable[[], float],
+        timing: NodeTiming = NodeTiming(),
+    ):
+        self.uav_id = uav_id
+        self.plan = plan
+        self.protocol = protocol
+        self.codec = codec
+        self.intake = intake
+        self.autopilot = autopilot
+        self.cluster = cluster
+        self.gcs = gcs
+        self.clock = clock
+        self.timing = timing
+        i = plan.uav_index(uav_id)
+        m = plan.mission
+        self.samples_planned = m.sample_counts[i]
+        self._gamma, self._rss_var_db2 = m.gammas[i], m.rss_vars_db2[i]
+        self.cluster_rejects: Counter[str] = Counter()
+        self.cluster_ignored: Counter[str] = Counter()
+        self.failed = False
+        self._parser = adapter.packer(uav_id)
+        self._last_status_s: float | None = None
+        self._last_autopilot_s = clock()
+        self._done_s: float | None = None
+        self._sent_state: str | None = None
+
+    @property
+    def is_central(self) -> bool:
+        return isinstance(self.protocol, CentralProtocol)
+
+    # -- the loop
+
+    def step(self) -> None:
+        now = self.clock()
+        data = self.autopilot.read()
+        if data:
+            self._last_autopilot_s = now
+            self.intake.feed_bytes(data)
+        self._check_ready(now)
+        data = self.cluster.read()
+        if data:
+            for msg in self._parser.parse_buffer(data) or ():
+                self._on_cluster(msg, now)
+        self.protocol.tick(now)
+        state = self.state
+        if (self._last_status_s is None or now - self._last_status_s >= self.timing.status_period_s
+                or state != self._sent_state or (state == DONE and now - self._last_status_s >= 0.1)):
+            self._send_status(now)
+        if self.protocol.done and self._done_s is None:
+            self._done_s = now
+
+    def run(self, should_stop: Callable[[], bool] = lambda: False, timeout_s: float | None = None) -> bool:
+        """Step until the run is over (True), or ``should_stop()``, or ``timeout_s`` (False)."""
+        start = self.clock()
+        while not should_stop():
+            self.step()
+            now = self.clock()
+            if self._done_s is not None and (not self.is_central or now - self._done_s >= self.timing.linger_s):
+                self._send_status(now)
+                return True
+            if timeout_s is not None and now - start >= timeout_s:
+                return False
+            wait_readable([self.autopilot, self.cluster], self.timing.poll_s)
+        return False
+
+    # -- inputs
+
+    def _check_ready(self, now: float) -> None:
+        if self.failed or self.protocol.state not in ("collecting",):
+            return
+        n = len(self.intake.samples)
+        quiet = now - self._last_autopilot_s >= self.timing.idle_ready_s
+        if n >= self.samples_planned or (quiet and n > self.plan.mission.geometry.tau):
+            if n < self.samples_planned:
+                self.intake.flush()
+            uav = self.intake.samples.to_uav_samples(self.uav_id, self._gamma, self._rss_var_db2)
+            self.protocol.on_ready(uav, now)
+        elif quiet and n and self.intake.fix_times_s.size and n <= self.plan.mission.geometry.tau:
+            self.failed = True
+
+    def _on_cluster(self, msg, now: float) -> None:
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
+            self.cluster_rejects["bad_data"] += 1
+            return
+        if msg.get_srcSystem() == self.uav_id:
+            self.cluster_ignored["own_echo"] += 1
+            return
+        if not kind.startswith("SWARMLOC_"):
+            self.cluster_ignored[kind] += 1
+            return
+        try:
+            value = self.codec.decode(msg)
+        except DecodeError:
+            self.cluster_rejects[f"undecodable {kind}"] += 1
+            return
+        if isinstance(value, NodeStatus) and self.is_central and self.gcs is not None:
+            self.gcs.write(bytes(msg.get_msgbuf()))
+        if self.is_central:
+            self.protocol.on_value(value, now, air_bytes=len(msg.get_msgbuf()))
+        else:
+            self.protocol.on_value(value, now)
+
+    # -- outputs
+
+    @property
+    def state(self) -> str:
+        return FAILED if self.failed else self.protocol.state
+
+    def _send_status(self, now: float) -> None:
+        fix = self.intake.fix_enu_m
+        lat = lon = alt = None
+        if len(fix):
+            lat, lon, alt = self.plan.to_geodetic(fix[-1])
+        times = self.intake.fix_times_s
+        status = NodeStatus(
+            sender=self.uav_id, state=self.state, method=self.codec.method, samples=len(self.intake.samples),
+            samples_planned=self.samples_planned, round=self.protocol.round,
+            rejected=sum(self.intake.rejects.values()), time_boot_ms=int(round(times[-1] * 1000)) if times.size else 0,
+            lat_deg=lat, lon_deg=lon, alt_m=alt,
+        )
+        (frame,) = self.codec.encode(status)
+        self.cluster.write(frame.frame)
+        if self.gcs is not None:
+            self.gcs.write(frame.frame)
+        self._last_status_s = now
+        self._sent_state = status.state
+
+    def report(self) -> dict:
+        """What the node did, for its exit report."""
+        out = {
+            "uav_id": self.uav_id,
+            "role": "central" if self.is_central else "edge",
+            "state": self.state,
+            "samples_planned": self.samples_planned,
+            # What the node measured, so a run can be checked against an estimate on the same set.
+            "samples": {"t_s": self.intake.samples.t_s.tolist(), "enu_m": self.intake.samples.enu_m.tolist(),
+                        "rss_dbm": self.intake.samples.rss_dbm.tolist()},
+            "intake_rejects": dict(self.intake.rejects),
+            "cluster_rejects": dict(self.cluster_rejects),
+            "protocol_rejects": dict(self.protocol.rejects),
+        }
+        if self.is_central:
+            out["fixes"] = [
+                {"rounds_done": f.rounds_done, "final": f.final, "partial": f.partial,
+                 "contributors": list(f.contributors), "estimate_enu_m": self.plan.mission.geometry.lift(
+                     f.s_enu_m).tolist(), "paper_bits": f.spent.paper_bits, "payload_bits": f.spent.payload_bits,
+                 "air_bytes": f.spent.air_bytes}
+                for f in self.protocol.fixes
+            ]
+        return out

@@ -1,0 +1,316 @@
+"""``swarmloc demo``: the whole cluster on one machine, each part its own process.
+
+The demo writes the scenario's mission file, then starts, in this order, each
+waiting for the one before to have bound its sockets (its ready file):
+
+1. the ground station (``swarmloc gcs``), listening on a loopback UDP port;
+2. the radio link emulator (``swarmloc sim radio``), one port per node;
+3. one node per UAV (``swarmloc uav``), its cluster link on its emulator port,
+   its autopilot link on a port of its own, and UAV 1's fixes to the ground station;
+4. one simulated vehicle per UAV (``swarmloc sim vehicle``), on a clock sped up
+   ``--speed`` times, streaming to its node's autopilot port.
+
+It waits for the ground station to receive the final fix, stops every process,
+and prints a summary: the fused position, its error against the truth, the CRLB,
+the rounds, and the bits and bytes spent. Every process is stopped on the way out,
+on success, on failure, on Ctrl-C and on SIGTERM alike.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from onboard.estimate_cli import DEFAULT_ROUNDS, _positive_float, _positive_int
+from onboard.estimation.methods import METHODS
+from onboard.estimation.model import crlb_rmse_m, fisher_information
+from onboard.measurements import MeasurementSet, dump
+
+from .scenario import TRAJECTORIES, ScenarioConfig, generate
+
+#: How long one process may take to bind its sockets.
+READY_TIMEOUT_S = 20.0
+#: How long a process may take to exit once asked to.
+STOP_TIMEOUT_S = 5.0
+
+
+class DemoError(RuntimeError):
+    pass
+
+
+def swarmloc_command(*args: str) -> list[str]:
+    return [sys.executable, "-m", "swarmloc.cli", *args]
+
+
+@dataclass
+class Processes:
+    """Children of the demo, stopped together whatever happens."""
+
+    workdir: Path
+    children: dict[str, subprocess.Popen] = field(default_factory=dict)
+
+    def start(self, name: str, args: list[str], show: bool = False) -> subprocess.Popen:
+        log = open(self.workdir / f"{name}.log", "wb")
+        out = None if show else log
+        proc = subprocess.Popen(args, stdout=out, stderr=log, stdin=subprocess.DEVNULL)
+        log.close()
+        self.children[name] = proc
+        return proc
+
+    def wait_ready(self, name: str, path: Path, clock: Callable[[], float] = time.monotonic) -> dict:
+        deadline = clock() + READY_TIMEOUT_S
+        proc = self.children[name]
+        while clock() < deadline:
+            if path.exists():
+                return json.loads(path.read_text())
+            if proc.poll() is not None:
+                raise DemoError(f"{name} exited with {proc.returncode} before it was ready; see {self.workdir / name}.log")
+            time.sleep(0.02)
+        raise DemoError(f"{name} was not ready within {READY_TIMEOUT_S:g} s")
+
+    def stop(self, names: list[str] | None = None) -> dict[str, int]:
+        """SIGINT, then SIGKILL after STOP_TIMEOUT_S; the exit codes."""
+        names = list(self.children) if names is None else names
+        for n in names:
+            if self.children[n].poll() is None:
+                self.children[n].send_signal(signal.SIGINT)
+        codes = {}
+        deadline = time.monotonic() + STOP_TIMEOUT_S
+        for n in names:
+            proc = self.children[n]
+            try:
+                codes[n] = proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                codes[n] = proc.wait()
+        return codes
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    scenario: ScenarioConfig
+    seed: int
+    method: str = "def"
+    rounds: int | None = None
+    radio: str = "sik57k"
+    quantiser: str = "f32"
+    speed: float = 20.0
+    timeout_s: float = 120.0
+    round_timeout_s: float = 3.0
+    start_timeout_s: float = 30.0
+    #: Per-link settings for the emulator, as its ``--link`` takes them.
+    links: tuple[str, ...] = ()
+    json: bool = False
+
+
+def _last_fix(log_path: Path) -> dict | None:
+    if not log_path.exists():
+        return None
+    final = None
+    for line in log_path.read_text().splitlines():
+        rec = json.loads(line)
+        if rec.get("kind") == "fix":
+            final = rec
+    return final
+
+
+def crlb_at_truth(mset: MeasurementSet) -> float | None:
+    g = mset.geometry
+    fim = sum(fisher_information(mset.truth_enu_m, u.enu_m, u.gamma, u.rss_var_db2, mset.model.d0_m, g.tau)
+              for u in mset.uavs)
+    crlb = crlb_rmse_m(fim)
+    return crlb if np.isfinite(crlb) else None
+
+
+def summary(cfg: DemoConfig, mset: MeasurementSet, fix: dict, radio: dict, nodes: dict, workdir: Path) -> dict:
+    est = np.array(fix["enu_m"])
+    out = {
+        "method": cfg.method,
+        "n_uavs": len(mset.uavs),
+        "seed": cfg.seed,
+        "radio": cfg.radio,
+        "quantiser": cfg.quantiser,
+        "rounds": fix["round"],
+        "final": fix["final"],
+        "partial": fix["partial"],
+        "contributors": fix["contributors"],
+        "fused_enu_m": fix["enu_m"],
+        "fused_lat_deg": fix["lat_deg"],
+        "fused_lon_deg": fix["lon_deg"],
+        "fused_alt_m": fix["alt_m"],
+        "ellipse_95": fix.get("ellipse_95"),
+        "truth_enu_m": mset.truth_enu_m.tolist(),
+        "error_m": float(np.linalg.norm(est[: mset.geometry.tau] - mset.truth_enu_m[: mset.geometry.tau])),
+        "crlb_rmse_m": crlb_at_truth(mset),
+        "paper_bits": fix["paper_bits"],
+        "payload_bits": fix["payload_bits"],
+        "air_bytes": fix["air_bytes"],
+        "radio_summary": radio,
+        "nodes": nodes,
+        "workdir": str(workdir),
+    }
+    return out
+
+
+def run_demo(cfg: DemoConfig, workdir: Path, show: Callable[[str], None] = lambda s: None) -> dict:
+    mset = generate(cfg.scenario, seed=cfg.seed)
+    mission = workdir / "mission.json"
+    dump(mset, mission)
+    procs = Processes(workdir)
+    ids = [u.uav_id for u in mset.uavs]
+    central = ids[0]
+    tau = mset.geometry.tau
+    try:
+        gcs_ready = workdir / "gcs.ready"
+        gcs_log = workdir / "gcs.jsonl"
+        gcs_args = ["gcs", "--listen", "udpin:127.0.0.1:0", "--log", str(gcs_log), "--exit-on-final",
+                    "--timeout", f"{cfg.timeout_s:g}", "--ready-file", str(gcs_ready)]
+        if cfg.json:
+            gcs_args.append("--json")
+        procs.start("gcs", swarmloc_command(*gcs_args), show=not cfg.json)
+        gcs_port = procs.wait_ready("gcs", gcs_ready)["port"]
+
+        radio_ready, radio_summary = workdir / "radio.ready", workdir / "radio.json"
+        radio_args = ["sim", "radio", "--preset", cfg.radio, "--seed", str(cfg.seed), "--summary", str(radio_summary),
+                      "--ready-file", str(radio_ready), "--method", cfg.method, "--tau", str(tau),
+                      "--quantiser", cfg.quantiser, "--central", str(central)]
+        for uid in ids:
+            radio_args += ["--node", f"{uid}=0"]
+        for link in cfg.links:
+            radio_args += ["--link", link]
+        procs.start("radio", swarmloc_command(*radio_args))
+        radio_ports = procs.wait_ready("radio", radio_ready)["ports"]
+
+        autopilot_ports = {}
+        for uid in ids:
+            node_args = ["uav", "--id", str(uid), "--mission", str(mission), "--method", cfg.method,
+                         "--autopilot", "udpin:127.0.0.1:0", "--cluster", f"udpout:127.0.0.1:{radio_ports[str(uid)]}",
+                         "--quantiser", cfg.quantiser, "--round-timeout", f"{cfg.round_timeout_s:g}",
+                         "--start-timeout", f"{cfg.start_timeout_s:g}",
+                         "--timeout", f"{cfg.timeout_s:g}", "--ready-file", str(workdir / f"uav{uid}.ready"),
+                         "--report", str(workdir / f"uav{uid}.json")]
+            if uid == central:
+                node_args += ["--gcs", f"udpout:127.0.0.1:{gcs_port}"]
+            if cfg.rounds is not None:
+                node_args += ["--rounds", str(cfg.rounds)]
+            procs.start(f"uav{uid}", swarmloc_command(*node_args))
+        for uid in ids:
+            autopilot_ports[uid] = procs.wait_ready(f"uav{uid}", workdir / f"uav{uid}.ready")["autopilot_port"]
+        show(f"{len(ids)} nodes up; flying the vehicles at {cfg.speed:g}x")
+        for uid in ids:
+            procs.start(f"vehicle{uid}", swarmloc_command(
+                "sim", "vehicle", str(mission), "--uav", str(uid), "--to", f"udpout:127.0.0.1:{autopilot_ports[uid]}",
+                "--speed", f"{cfg.speed:g}"))
+
+        gcs_code = procs.children["gcs"].wait(cfg.timeout_s + READY_TIMEOUT_S)
+        fix = _last_fix(gcs_log)
+        if gcs_code != 0 or fix is None or not fix["final"]:
+            raise DemoError(f"no final fix reached the ground station (exit {gcs_code}); see {workdir}")
+        procs.stop([f"uav{u}" for u in ids] + [f"vehicle{u}" for u in ids])
+        procs.stop(["radio"])
+        radio = json.loads(radio_summary.read_text()) if radio_summary.exists() else {}
+        nodes = {}
+        for uid in ids:
+            report = workdir / f"uav{uid}.json"
+            if report.exists():
+                nodes[str(uid)] = json.loads(report.read_text())
+        return summary(cfg, mset, fix, radio, nodes, workdir)
+    finally:
+        procs.stop()
+
+
+# -- the command
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("demo", help="fly the whole cluster on this machine: vehicles, nodes, radio, ground station")
+    p.add_argument("--method", choices=list(METHODS), default="def")
+    p.add_argument("--rounds", type=_positive_int, help=f"rounds of dmm, dgn, dsca (default {DEFAULT_ROUNDS})")
+    p.add_argument("--uavs", type=_positive_int, default=ScenarioConfig.n_uavs, help="number of UAVs (5)")
+    p.add_argument("--seed", type=int, default=1, help="scenario seed, as `sim scenario --seed` (1)")
+    p.add_argument("--trajectory", choices=TRAJECTORIES, default=ScenarioConfig.trajectory)
+    p.add_argument("--samples", type=_positive_int, default=ScenarioConfig.samples_per_uav, help="samples per UAV (8)")
+    p.add_argument("--leg", type=_positive_float, default=ScenarioConfig.leg_length_m, help="leg length in m (4000)")
+    p.add_argument("--radio", default="sik57k", help="radio preset of the link emulator (sik57k, mesh250k, ideal)")
+    p.add_argument("--quantiser", default="f32", metavar="SPEC", help="link quantisation, as `swarmloc uav` (f32)")
+    p.add_argument("--speed", type=_positive_float, default=20.0, help="vehicle clock speed-up (20)")
+    p.add_argument("--timeout", type=_positive_float, default=120.0, metavar="S", help="give up after S seconds")
+    p.add_argument("--round-timeout", type=_positive_float, default=3.0, metavar="S",
+                   help="UAV 1: seconds to collect a round's replies (3)")
+    p.add_argument("--start-timeout", type=_positive_float, default=30.0, metavar="S",
+                   help="UAV 1: seconds to wait for every edge to be ready (30)")
+    p.add_argument("--link", action="append", default=[], metavar="A-B:KEY=VALUE[,...]",
+                   help="settings of one directed radio link, as `sim radio --link`; repeat")
+    p.add_argument("--workdir", metavar="DIR", help="keep the mission, logs and reports here (default: a temp folder)")
+    p.add_argument("--json", action="store_true", help="no live view; print the summary as one JSON object")
+    p.set_defaults(handler=_main, parser=p)
+
+
+def _table(rep: dict) -> str:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"swarmloc demo: {rep['method']}, {rep['n_uavs']} UAVs, seed {rep['seed']}, radio {rep['radio']}",
+              show_header=False)
+    t.add_column("")
+    t.add_column("")
+    e = rep["fused_enu_m"]
+    t.add_row("fused", f"{rep['fused_lat_deg']:.6f}, {rep['fused_lon_deg']:.6f}, {rep['fused_alt_m']:.1f} m")
+    t.add_row("fused ENU", f"E {e[0]:.1f} m, N {e[1]:.1f} m, U {e[2]:.1f} m")
+    crlb = rep["crlb_rmse_m"]
+    t.add_row("error", f"{rep['error_m']:.1f} m (CRLB RMSE {'n/a' if crlb is None else f'{crlb:.1f} m'})")
+    t.add_row("rounds", f"{rep['rounds']}" + (" (partial)" if rep["partial"] else ""))
+    t.add_row("contributors", ", ".join(map(str, rep["contributors"])))
+    t.add_row("bits", f"payload {rep['payload_bits']}, paper {rep['paper_bits']}")
+    t.add_row("bytes on air", f"{rep['air_bytes']} (method frames, as UAV 1 counts them)")
+    radio_bytes = rep["radio_summary"].get("totals", {}).get("bytes_delivered")
+    if radio_bytes is not None:
+        t.add_row("radio carried", f"{radio_bytes} bytes in all (statuses included)")
+    console = Console(width=100)
+    with console.capture() as captured:
+        console.print(t)
+    return captured.get()
+
+
+def _main(args: argparse.Namespace) -> int:
+    try:
+        scenario = ScenarioConfig(n_uavs=args.uavs, trajectory=args.trajectory, samples_per_uav=args.samples,
+                                  leg_length_m=args.leg)
+    except ValueError as exc:
+        print(f"swarmloc demo: error: {exc}", file=sys.stderr)
+        return 2
+    if args.rounds is not None and not METHODS[args.method].iterative and args.rounds != 1:
+        args.parser.error(f"--rounds: {args.method} is a one-round method")
+    cfg = DemoConfig(scenario, args.seed, args.method, args.rounds, args.radio, args.quantiser, args.speed,
+                     args.timeout, args.round_timeout, args.start_timeout, tuple(args.link), args.json)
+    workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="swarmloc-demo-"))
+    workdir.mkdir(parents=True, exist_ok=True)
+
+    def on_term(signum, frame):
+        raise KeyboardInterrupt
+
+    signal.signal(signal.SIGTERM, on_term)
+    say = (lambda s: None) if args.json else (lambda s: print(s, file=sys.stderr))
+    try:
+        rep = run_demo(cfg, workdir, say)
+    except KeyboardInterrupt:
+        print("swarmloc demo: interrupted; every process stopped", file=sys.stderr)
+        return 130
+    except DemoError as exc:
+        print(f"swarmloc demo: error: {exc}", file=sys.stderr)
+        return 1
+    if args.json:
+        print(json.dumps(rep, allow_nan=False))
+    else:
+        print(_table(rep), end="")
+    return 0

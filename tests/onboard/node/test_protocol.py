@@ -1,0 +1,183 @@
+"""The protocol roles without sockets: values cross through the codec on an in-memory bus."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from onboard.estimation.linkvalues import PositionBroadcast
+from onboard.estimation.methods import METHODS, MethodOptions, make_method, run
+from onboard.mavlink import adapter
+from onboard.mavlink.codec import Codec, NodeStatus, Quantiser
+from onboard.node.protocol import CentralProtocol, EdgeProtocol, ProtocolTiming
+from sim.scenario import ScenarioConfig, generate
+
+ROUNDS = 4
+
+
+class Bus:
+    """Frames go out through each sender's codec and come in through the receiver's parser and codec.
+
+    ``drop(sender, value)`` decides which values are lost on the way.
+    """
+
+    def __init__(self, mission, method, quantiser, drop=lambda sender, value: False):
+        self.codecs = {u: Codec(quantiser, mission.geometry.tau, u, mission.central_id, method)
+                       for u in mission.uav_ids}
+        self.queue = []
+        self.drop = drop
+        self.sent = []
+
+    def sender(self, uav_id):
+        def send(value):
+            self.sent.append((uav_id, value))
+            frames = self.codecs[uav_id].encode(value)
+            if not self.drop(uav_id, value):
+                self.queue.extend((uav_id, e.frame) for e in frames)
+            return sum(len(e.frame) for e in frames)
+        return send
+
+    def deliver(self, nodes, now):
+        while self.queue:
+            src, frame = self.queue.pop(0)
+            for uid, node in nodes.items():
+                if uid == src:
+                    continue
+                (msg,) = adapter.packer(uid).parse_buffer(frame)
+                if msg.target_system not in (0, uid):
+                    continue
+                value = self.codecs[uid].decode(msg)
+                if isinstance(node, CentralProtocol):
+                    node.on_value(value, now, air_bytes=len(frame))
+                else:
+                    node.on_value(value, now)
+
+
+def play(mset, name, quantiser=Quantiser(), drop=lambda s, v: False, timing=ProtocolTiming(), steps=200, dt=0.05):
+    mission = mset.mission
+    method = make_method(name, mission, MethodOptions())
+    bus = Bus(mission, name, quantiser, drop)
+    fixes = []
+    central = CentralProtocol(method, ROUNDS, None, quantiser.bits, timing, bus.sender(mission.central_id), fixes.append)
+    nodes = {mission.central_id: central}
+    for u in mset.uavs[1:]:
+        nodes[u.uav_id] = EdgeProtocol(method, u.uav_id, bus.sender(u.uav_id))
+    now = 0.0
+    for u in mset.uavs:
+        nodes[u.uav_id].on_ready(u, now)
+    for u in mset.uavs[1:]:
+        central.on_value(NodeStatus(u.uav_id, "ready", name, u.count, u.count, 0), now)
+    for _ in range(steps):
+        bus.deliver(nodes, now)
+        central.tick(now)
+        bus.deliver(nodes, now)
+        if central.done:
+            break
+        now += dt
+    return central, fixes, bus
+
+
+@pytest.fixture(scope="module")
+def mset():
+    return generate(ScenarioConfig(n_uavs=4), seed=5)
+
+
+@pytest.mark.parametrize("name", list(METHODS))
+def test_every_method_over_the_codec_matches_the_in_process_run(mset, name):
+    central, fixes, bus = play(mset, name)
+    want = run(make_method(name, mset.mission, MethodOptions()), mset.uavs, rounds=ROUNDS)
+    rounds = ROUNDS if METHODS[name].iterative else 1
+    assert [f.rounds_done for f in fixes] == list(range(1, rounds + 1))
+    assert fixes[-1].final and not any(f.final for f in fixes[:-1])
+    assert not any(f.partial for f in fixes)
+    assert all(f.contributors == mset.mission.uav_ids for f in fixes)
+    # float32 on the link: each element is off by at most half an ulp of its value,
+    # about 0.5 mm at 12 km, and the methods do not amplify it over a few rounds.
+    for fix, want_round in zip(fixes, want.rounds):
+        np.testing.assert_allclose(fix.s_enu_m, want_round.estimate, atol=0.01, rtol=0)
+    bits = Quantiser().bits
+    assert fixes[-1].spent.payload_bits == sum(r.payload_bits(bits) for r in want.rounds)
+    assert fixes[-1].spent.paper_bits == sum(r.paper_bits(bits) for r in want.rounds)
+
+
+@pytest.mark.parametrize("name", ["dmm", "def", "ml"])
+def test_a_missing_edge_gives_a_partial_fix_of_the_others(mset, name):
+    lost = mset.mission.uav_ids[2]
+    timing = ProtocolTiming(round_timeout_s=0.5, resend_s=0.2)
+    central, fixes, bus = play(mset, name, drop=lambda s, v: s == lost, timing=timing)
+    rest = [u for u in mset.uavs if u.uav_id != lost]
+    # The fusion renormalises over the UAVs that replied, with the mission as planned.
+    want = run(make_method(name, mset.mission, MethodOptions()), rest, rounds=ROUNDS)
+    assert all(f.partial and lost not in f.contributors for f in fixes)
+    assert fixes[-1].final
+    np.testing.assert_allclose(fixes[-1].s_enu_m, want.estimate, atol=0.01, rtol=0)
+    if METHODS[name].iterative:
+        # Each round re-broadcast to the silent edge until the round closed.
+        resent = [v for s, v in bus.sent if isinstance(v, PositionBroadcast)]
+        assert len(resent) > ROUNDS
+
+
+def test_stale_future_duplicate_and_stranger_replies_are_counted(mset):
+    name = "dmm"
+    mission = mset.mission
+    method = make_method(name, mission, MethodOptions())
+    sent = []
+    fixes = []
+    central = CentralProtocol(method, 3, None, Quantiser().bits, ProtocolTiming(), lambda v: sent.append(v) or 10,
+                              fixes.append)
+    for u in mset.uavs:
+        if u.uav_id == mission.central_id:
+            central.on_ready(u, 0.0)
+        else:
+            central.on_value(NodeStatus(u.uav_id, "ready", name, u.count, u.count, 0), 0.0)
+    central.tick(0.0)
+    (b0,) = sent
+    edge = mset.uavs[1]
+    reply = method.edge(edge, b0)
+    central.on_value(reply, 0.1)
+    central.on_value(reply, 0.1)
+    assert central.rejects["duplicate"] == 1
+    future = method.edge(edge, PositionBroadcast(5, b0.s_enu_m))
+    central.on_value(future, 0.1)
+    assert central.rejects["future_round"] == 1
+    stranger = method.edge(edge, b0).__class__(99, 0, b0.s_enu_m)
+    central.on_value(stranger, 0.1)
+    assert central.rejects["unknown_sender"] == 1
+    for u in mset.uavs[2:]:
+        central.on_value(method.edge(u, b0), 0.1)
+    central.tick(0.2)
+    assert [f.rounds_done for f in fixes] == [1]
+    central.on_value(reply, 0.3)  # round 0's reply, now that round 1 is open
+    assert central.rejects["stale_round"] == 1
+    assert not central.fixes[0].partial
+
+
+def test_an_edge_repeats_its_reply_to_a_repeated_broadcast(mset):
+    method = make_method("dgn", mset.mission, MethodOptions())
+    sent = []
+    edge = EdgeProtocol(method, mset.uavs[1].uav_id, lambda v: sent.append(v) or 0)
+    b = PositionBroadcast(0, mset.geometry.centre_m)
+    edge.on_value(b, 0.0)
+    assert edge.rejects["broadcast_before_ready"] == 1 and not sent
+    edge.on_ready(mset.uavs[1], 0.0)
+    edge.on_value(b, 0.1)
+    edge.on_value(b, 0.2)
+    assert len(sent) == 2 and sent[0] is sent[1]
+    edge.on_value(PositionBroadcast(1, b.s_enu_m), 0.3)
+    edge.on_value(b, 0.4)
+    assert edge.rejects["stale_broadcast"] == 1 and len(sent) == 3
+
+
+def test_the_run_starts_without_an_edge_that_never_reports(mset):
+    name = "avg"
+    method = make_method(name, mset.mission, MethodOptions())
+    fixes = []
+    timing = ProtocolTiming(start_timeout_s=2.0, round_timeout_s=1.0)
+    central = CentralProtocol(method, 1, None, Quantiser().bits, timing, lambda v: 0, fixes.append)
+    central.on_ready(mset.uavs[0], 0.0)
+    central.tick(1.9)
+    assert central.state == "ready"
+    central.tick(2.0)
+    assert central.state == "running"
+    central.tick(3.0)
+    assert central.done and fixes[0].contributors == (mset.mission.central_id,) and fixes[0].partial

@@ -1,0 +1,125 @@
+"""The whole cluster as real processes on loopback UDP, one run per method.
+
+Each run is ``swarmloc demo --json``: vehicles, nodes, the radio emulator and the
+ground station, each its own process. The fused target that reaches the ground
+station is checked against ``swarmloc estimate`` on the samples the nodes
+collected, and the payload bits the emulator delivered against the paper's
+formula for the run, written out here.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from onboard.measurements import load
+from onboard.estimation.samples import UavSamples
+
+N_UAVS, ROUNDS, SAMPLES = 3, 3, 8
+TAU, P, Q = 2, 32, 32
+# The fix crosses to the ground station as float32 ENU (1 mm steps at 12 km), and
+# every value between the nodes as float32 too; the methods do not amplify half an
+# ulp over three rounds, so a centimetre covers both.
+QUANTISATION_BOUND_M = 0.01
+
+METHOD_PAYLOAD_BITS = {
+    # (N - 1) edges, per round; a broadcast counts once per edge.
+    "dmm": (N_UAVS - 1) * 2 * TAU * P * ROUNDS,
+    "dsca": (N_UAVS - 1) * 2 * TAU * P * ROUNDS,
+    "dgn": (N_UAVS - 1) * (TAU * P + (TAU + TAU * (TAU + 1) // 2) * P) * ROUNDS,
+    "def": (N_UAVS - 1) * (TAU * P + TAU * (TAU + 1) // 2 * Q),
+    "dem": (N_UAVS - 1) * (TAU * P + Q),
+    "avg": (N_UAVS - 1) * TAU * P,
+    "ml": (N_UAVS - 1) * SAMPLES * (3 + 1) * P,
+}
+
+SUMMARY_FIELDS = {
+    "method", "n_uavs", "seed", "radio", "quantiser", "rounds", "final", "partial", "contributors", "fused_enu_m",
+    "fused_lat_deg", "fused_lon_deg", "fused_alt_m", "ellipse_95", "truth_enu_m", "error_m", "crlb_rmse_m",
+    "paper_bits", "payload_bits", "air_bytes", "radio_summary", "nodes", "workdir",
+}
+
+
+def swarmloc(*args, timeout=120):
+    return subprocess.run([sys.executable, "-m", "swarmloc.cli", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+def demo(tmp_path, method, *extra):
+    rounds = ["--rounds", str(ROUNDS)] if method in ("dmm", "dsca", "dgn") else []
+    res = swarmloc("demo", "--json", "--method", method, "--uavs", str(N_UAVS), "--samples", str(SAMPLES),
+                   "--leg", "1000", "--speed", "50", "--radio", "ideal", "--seed", "4", "--timeout", "60",
+                   "--workdir", str(tmp_path), *rounds, *extra)
+    assert res.returncode == 0, res.stderr
+    return json.loads(res.stdout)
+
+
+def collected_set(rep, tmp_path):
+    """The mission with each UAV's samples replaced by what its node collected."""
+    mset = load(tmp_path / "mission.json")
+    uavs = []
+    for u in mset.uavs:
+        got = rep["nodes"][str(u.uav_id)]["samples"]
+        uavs.append(UavSamples(u.uav_id, np.array(got["t_s"]), np.array(got["enu_m"]), np.array(got["rss_dbm"]),
+                               u.gamma, u.rss_var_db2))
+    mset.uavs[:] = uavs
+    path = tmp_path / "collected.json"
+    path.write_text(mset.dumps())
+    return path
+
+
+@pytest.mark.parametrize("method", list(METHOD_PAYLOAD_BITS))
+def test_the_ground_station_gets_what_estimate_computes(tmp_path, method):
+    rep = demo(tmp_path, method)
+    assert SUMMARY_FIELDS <= rep.keys()
+    assert rep["final"] and not rep["partial"] and rep["contributors"] == [1, 2, 3]
+    for uid in ("1", "2", "3"):
+        assert rep["nodes"][uid]["samples_planned"] == SAMPLES
+        assert len(rep["nodes"][uid]["samples"]["rss_dbm"]) == SAMPLES
+
+    rounds = ["--rounds", str(ROUNDS)] if method in ("dmm", "dsca", "dgn") else []
+    res = swarmloc("estimate", str(collected_set(rep, tmp_path)), "--method", method, "--json", *rounds)
+    assert res.returncode == 0, res.stderr
+    want = json.loads(res.stdout)
+    assert rep["rounds"] == want["rounds"]
+    gap_m = float(np.max(np.abs(np.array(rep["fused_enu_m"]) - np.array(want["estimate_enu_m"]))))
+    assert gap_m <= QUANTISATION_BOUND_M, gap_m
+
+    delivered = rep["radio_summary"]["totals"]["payload_bits_delivered"]
+    assert delivered == METHOD_PAYLOAD_BITS[method]
+    assert rep["payload_bits"] == METHOD_PAYLOAD_BITS[method] == want["payload_bits"]
+    assert rep["paper_bits"] == want["paper_bits"]
+
+
+def test_the_summary_reports_error_and_crlb_against_the_truth(tmp_path):
+    rep = demo(tmp_path, "dgn")
+    truth = np.array(rep["truth_enu_m"])
+    assert rep["error_m"] == pytest.approx(float(np.linalg.norm(np.array(rep["fused_enu_m"])[:2] - truth[:2])))
+    assert rep["crlb_rmse_m"] > 0
+    assert rep["ellipse_95"]["semi_major_m"] >= rep["ellipse_95"]["semi_minor_m"] > 0
+
+
+@pytest.mark.parametrize("method", ["def", "dmm"])
+def test_an_edge_the_radio_never_delivers_leaves_a_partial_fix_of_the_others(tmp_path, method):
+    # Nothing from UAV 3 reaches UAV 1: not its status, not its replies. UAV 1 starts
+    # without it at the start timeout, closes each round at the round timeout, and
+    # fuses UAV 1's and UAV 2's values alone.
+    rep = demo(tmp_path, method, "--link", "3-1:loss=1", "--start-timeout", "1", "--round-timeout", "0.5")
+    assert rep["final"] and rep["partial"] and rep["contributors"] == [1, 2]
+    mset = load(collected_set(rep, tmp_path))
+    rounds = ["--rounds", str(ROUNDS)] if method == "dmm" else []
+    # The same fusion over the two that replied: a set without UAV 3 gives it, except that
+    # DMM's step weights N/(2K) come from the mission as planned, with UAV 3 in it.
+    if method == "def":
+        mset.uavs[:] = mset.uavs[:2]
+        path = tmp_path / "two.json"
+        path.write_text(mset.dumps())
+        want = json.loads(swarmloc("estimate", str(path), "--method", method, "--json", *rounds).stdout)
+        gap_m = float(np.max(np.abs(np.array(rep["fused_enu_m"]) - np.array(want["estimate_enu_m"]))))
+        assert gap_m <= QUANTISATION_BOUND_M, gap_m
+    assert rep["nodes"]["1"]["protocol_rejects"] == {}
+    assert rep["radio_summary"]["nodes"]["3"]["dropped"] > 0
