@@ -10,8 +10,11 @@ formula for the run, written out here.
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -123,3 +126,48 @@ def test_an_edge_the_radio_never_delivers_leaves_a_partial_fix_of_the_others(tmp
         assert gap_m <= QUANTISATION_BOUND_M, gap_m
     assert rep["nodes"]["1"]["protocol_rejects"] == {}
     assert rep["radio_summary"]["nodes"]["3"]["dropped"] > 0
+
+
+def test_the_demo_flies_the_scenario_that_sim_scenario_writes(tmp_path):
+    rep = demo(tmp_path, "avg")
+    res = swarmloc("sim", "scenario", "--seed", "4", "--uavs", str(N_UAVS), "--samples", str(SAMPLES),
+                   "--leg", "1000", "-o", "-")
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "mission.json").read_text() == res.stdout
+    assert rep["seed"] == 4 and rep["n_uavs"] == N_UAVS
+
+
+def _processes_mentioning(text):
+    """Pids of live processes whose command line contains ``text`` (Linux /proc)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            cmdline = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except OSError:
+            continue
+        if text in cmdline:
+            found.append(int(entry.name))
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc").is_dir(), reason="needs /proc to list processes")
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_interrupting_the_demo_leaves_no_process_behind(tmp_path, signum):
+    # A long flight, so the interrupt lands while every process is running.
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "swarmloc.cli", "demo", "--json", "--uavs", "3", "--speed", "1", "--radio", "ideal",
+         "--workdir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 60
+    while len(list(tmp_path.glob("vehicle*.log"))) < 3 and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert len(list(tmp_path.glob("vehicle*.log"))) == 3, proc.stderr.read() if proc.poll() is not None else ""
+    time.sleep(0.5)
+    children = _processes_mentioning(str(tmp_path))
+    assert len(children) == 1 + 1 + 3 + 1 + 3  # the demo, the ground station, nodes, radio, vehicles
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=30)
+    assert proc.returncode == 130, err
+    assert b"interrupted" in err and b"Traceback" not in err
+    assert _processes_mentioning(str(tmp_path)) == []
