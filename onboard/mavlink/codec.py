@@ -452,6 +452,19 @@ class NodeStatus:
     alt_m: float | None = None
 
 
+@dataclass(frozen=True)
+class Ack:
+    """UAV 1 to edge ``target``: its ``acked`` value of ``round`` arrived (SWARMLOC_ACK).
+
+    ``acked`` is the message name of what arrived, e.g. ``"SWARMLOC_DEF_ESTIMATE"``.
+    """
+
+    sender: int
+    target: int
+    acked: str
+    round: int = 0
+
+
 @dataclass(frozen=True, eq=False)
 class RawSamplesChunk:
     """One SWARMLOC_RAW_SAMPLES frame: samples ``first_index`` .. ``first_index + count - 1`` of ``total``."""
@@ -633,6 +646,14 @@ _FUSED_FLAGS_KNOWN = (
 _TRIU3 = list(zip(*np.triu_indices(3)))
 
 
+#: What UAV 1 acknowledges: the values an edge sends once and must resend until they arrive.
+_ACKABLE = {
+    name: getattr(_d, f"MAVLINK_MSG_ID_{name}")
+    for name in ("SWARMLOC_DEF_ESTIMATE", "SWARMLOC_DEM_ESTIMATE", "SWARMLOC_LOCAL_ESTIMATE", "SWARMLOC_RAW_SAMPLES")
+}
+_ACKED_NAMES = {v: k for k, v in _ACKABLE.items()}
+
+
 def raw_chunk_capacity(p_bits: int) -> int:
     """Samples (4 elements of ``p_bits``) that fit one SWARMLOC_RAW_SAMPLES frame: 15 at 32 bits, 30 at 16."""
     return min(255, (8 * _RAW_BYTES) // (4 * p_bits))
@@ -740,6 +761,8 @@ class Codec:
             return [self._encode_fused(value)]
         if isinstance(value, NodeStatus):
             return [self._encode_status(value)]
+        if isinstance(value, Ack):
+            return [self._encode_ack(value)]
         raise TypeError(f"no SWARMLOC message carries a {type(value).__name__}")
 
     def _check_sender(self, value) -> None:
@@ -865,6 +888,22 @@ class Codec:
         )
         return self._pack(msg, 0)
 
+    def _encode_ack(self, value: Ack) -> Encoded:
+        self._check_sender(value)
+        if self.source_system != self.central_id:
+            raise EncodeError(f"only UAV {self.central_id} acknowledges; this codec sends as {self.source_system}")
+        msgid = _ACKABLE.get(value.acked)
+        if msgid is None:
+            raise EncodeError(f"Ack.acked {value.acked!r} is not one of {', '.join(_ACKABLE)}")
+        target = _uint("Ack.target", value.target, 8)
+        if target == 0:
+            raise EncodeError("Ack.target must be an edge's system id, not 0")
+        msg = _d.MAVLink_swarmloc_ack_message(
+            acked_msgid=msgid, round=_uint("Ack.round", value.round, 16), target_system=target,
+            method=METHODS[self.method],
+        )
+        return self._pack(msg, 0)
+
     def _encode_status(self, value: NodeStatus) -> Encoded:
         self._check_sender(value)
         if value.state not in NODE_STATES:
@@ -912,6 +951,8 @@ class Codec:
             return self._decode_fused(msg)
         if name == "SWARMLOC_NODE_STATUS":
             return self._decode_status(msg)
+        if name == "SWARMLOC_ACK":
+            return self._decode_ack(msg)
         raise DecodeError(f"{name} is not a message this codec decodes")
 
     def _check_encoding(self, msg) -> None:
@@ -1000,6 +1041,18 @@ class Codec:
         if noise_valid:
             _finite_or_raise("SWARMLOC_RSS_SAMPLE.noise_dbm", msg.noise_dbm)
         return RssSample(msg.time_usec, float(msg.rss_dbm), float(msg.noise_dbm) if noise_valid else None)
+
+    def _decode_ack(self, msg) -> Ack:
+        sender = self._sender(msg)
+        if sender != self.central_id:
+            raise DecodeError(f"SWARMLOC_ACK from system {sender}; only UAV {self.central_id} acknowledges")
+        self._check_target(msg, (self.source_system,))
+        if msg.method != METHODS[self.method]:
+            raise DecodeError(f"SWARMLOC_ACK: method {msg.method} is not this run's {self.method!r}")
+        acked = _ACKED_NAMES.get(msg.acked_msgid)
+        if acked is None:
+            raise DecodeError(f"SWARMLOC_ACK: message id {msg.acked_msgid} is not one UAV 1 acknowledges")
+        return Ack(sender, msg.target_system, acked, msg.round)
 
     def _decode_status(self, msg) -> NodeStatus:
         t = "SWARMLOC_NODE_STATUS"

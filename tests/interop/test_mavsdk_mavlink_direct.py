@@ -320,7 +320,7 @@ def test_custom_xml_without_common_is_our_dialect_alone():
     root = ET.fromstring(text)
     assert root.find("include") is None
     assert xml_messages(text) == OURS
-    assert {s.id for s in OURS.values()} == set(range(51000, 51011))
+    assert {s.id for s in OURS.values()} == set(range(51000, 51012))
     assert {e.get("name") for e in root.iter("enum")} == {
         "SWARMLOC_METHOD", "SWARMLOC_ENCODING", "SWARMLOC_FUSED_FLAGS", "SWARMLOC_RSS_FLAGS",
         "SWARMLOC_NODE_STATE", "SWARMLOC_NODE_FLAGS"}

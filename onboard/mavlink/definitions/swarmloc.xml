@@ -1,6 +1,6 @@
 <?xml version="1.0"?>
 <!--
-  swarmloc's MAVLink 2 dialect. Message ids 51000-51010 are free in pymavlink's
+  swarmloc's MAVLink 2 dialect. Message ids 51000-51011 are free in pymavlink's
   "all" dialect (a test checks it). Every field that exists may only be added to
   as an extension: renaming or retyping one changes the message's CRC_EXTRA and
   a peer with the old XML drops every frame.
@@ -158,6 +158,13 @@
       <field type="uint8_t" name="state" enum="SWARMLOC_NODE_STATE">Where the node is.</field>
       <field type="uint8_t" name="method" enum="SWARMLOC_METHOD">Method of the run.</field>
       <field type="uint8_t" name="flags" enum="SWARMLOC_NODE_FLAGS" display="bitmask">Validity of the fields.</field>
+    </message>
+    <message id="51011" name="SWARMLOC_ACK">
+      <description>UAV 1 to an edge: its one-round value (or every chunk of its raw samples) has arrived, so it may stop resending.</description>
+      <field type="uint32_t" name="acked_msgid">Message id of what arrived.</field>
+      <field type="uint16_t" name="round">Round of what arrived (0 for one-round methods).</field>
+      <field type="uint8_t" name="target_system">The edge that sent it.</field>
+      <field type="uint8_t" name="method" enum="SWARMLOC_METHOD">Method of the run.</field>
     </message>
   </messages>
 </mavlink>

@@ -6407,6 +6407,7 @@ MAVLINK_MSG_ID_SWARMLOC_LOCAL_ESTIMATE = 51007
 MAVLINK_MSG_ID_SWARMLOC_RAW_SAMPLES = 51008
 MAVLINK_MSG_ID_SWARMLOC_FUSED_TARGET = 51009
 MAVLINK_MSG_ID_SWARMLOC_NODE_STATUS = 51010
+MAVLINK_MSG_ID_SWARMLOC_ACK = 51011
 MAVLINK_MSG_ID_SYS_STATUS = 1
 MAVLINK_MSG_ID_SYSTEM_TIME = 2
 MAVLINK_MSG_ID_PING = 4
@@ -7101,6 +7102,48 @@ class MAVLink_swarmloc_node_status_message(MAVLink_message):
 # Define name on the class for backwards compatibility (it is now msgname).
 # Done with setattr to hide the class variable from mypy.
 setattr(MAVLink_swarmloc_node_status_message, "name", mavlink_msg_deprecated_name_property())
+
+
+class MAVLink_swarmloc_ack_message(MAVLink_message):
+    """
+    UAV 1 to an edge: its one-round value (or every chunk of its raw
+    samples) has arrived, so it may stop resending.
+    """
+
+    id = MAVLINK_MSG_ID_SWARMLOC_ACK
+    msgname = "SWARMLOC_ACK"
+    fieldnames = ["acked_msgid", "round", "target_system", "method"]
+    ordered_fieldnames = ["acked_msgid", "round", "target_system", "method"]
+    fieldtypes = ["uint32_t", "uint16_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: Dict[str, str] = {}
+    fieldenums_by_name: Dict[str, str] = {"method": "SWARMLOC_METHOD"}
+    fieldunits_by_name: Dict[str, str] = {}
+    native_format = bytearray(b"<IHBB")
+    orders = [0, 1, 2, 3]
+    lengths = [1, 1, 1, 1]
+    array_lengths = [0, 0, 0, 0]
+    crc_extra = 195
+    unpacker = struct.Struct("<IHBB")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, acked_msgid: int, round: int, target_system: int, method: int):
+        MAVLink_message.__init__(self, MAVLink_swarmloc_ack_message.id, MAVLink_swarmloc_ack_message.msgname)
+        self._fieldnames = MAVLink_swarmloc_ack_message.fieldnames
+        self._instance_field = MAVLink_swarmloc_ack_message.instance_field
+        self._instance_offset = MAVLink_swarmloc_ack_message.instance_offset
+        self.acked_msgid = acked_msgid
+        self.round = round
+        self.target_system = target_system
+        self.method = method
+
+    def pack(self, mav: "MAVLink", force_mavlink1: bool = False) -> bytes:
+        return self._pack(mav, self.crc_extra, self.unpacker.pack(self.acked_msgid, self.round, self.target_system, self.method), force_mavlink1=force_mavlink1)
+
+
+# Define name on the class for backwards compatibility (it is now msgname).
+# Done with setattr to hide the class variable from mypy.
+setattr(MAVLink_swarmloc_ack_message, "name", mavlink_msg_deprecated_name_property())
 
 
 class MAVLink_sys_status_message(MAVLink_message):
@@ -17187,6 +17230,7 @@ mavlink_map: Dict[int, Type[MAVLink_message]] = {
     MAVLINK_MSG_ID_SWARMLOC_RAW_SAMPLES: MAVLink_swarmloc_raw_samples_message,
     MAVLINK_MSG_ID_SWARMLOC_FUSED_TARGET: MAVLink_swarmloc_fused_target_message,
     MAVLINK_MSG_ID_SWARMLOC_NODE_STATUS: MAVLink_swarmloc_node_status_message,
+    MAVLINK_MSG_ID_SWARMLOC_ACK: MAVLink_swarmloc_ack_message,
     MAVLINK_MSG_ID_SYS_STATUS: MAVLink_sys_status_message,
     MAVLINK_MSG_ID_SYSTEM_TIME: MAVLink_system_time_message,
     MAVLINK_MSG_ID_PING: MAVLink_ping_message,
@@ -18120,6 +18164,32 @@ class MAVLink(object):
 
         """
         self.send(self.swarmloc_node_status_encode(time_boot_ms, lat, lon, alt, samples, samples_planned, round, rejected, state, method, flags), force_mavlink1=force_mavlink1)
+
+    def swarmloc_ack_encode(self, acked_msgid: int, round: int, target_system: int, method: int) -> MAVLink_swarmloc_ack_message:
+        """
+        UAV 1 to an edge: its one-round value (or every chunk of its raw
+        samples) has arrived, so it may stop resending.
+
+        acked_msgid               : Message id of what arrived. (type:uint32_t)
+        round                     : Round of what arrived (0 for one-round methods). (type:uint16_t)
+        target_system             : The edge that sent it. (type:uint8_t)
+        method                    : Method of the run. (type:uint8_t, values:SWARMLOC_METHOD)
+
+        """
+        return MAVLink_swarmloc_ack_message(acked_msgid, round, target_system, method)
+
+    def swarmloc_ack_send(self, acked_msgid: int, round: int, target_system: int, method: int, force_mavlink1: bool = False) -> None:
+        """
+        UAV 1 to an edge: its one-round value (or every chunk of its raw
+        samples) has arrived, so it may stop resending.
+
+        acked_msgid               : Message id of what arrived. (type:uint32_t)
+        round                     : Round of what arrived (0 for one-round methods). (type:uint16_t)
+        target_system             : The edge that sent it. (type:uint8_t)
+        method                    : Method of the run. (type:uint8_t, values:SWARMLOC_METHOD)
+
+        """
+        self.send(self.swarmloc_ack_encode(acked_msgid, round, target_system, method), force_mavlink1=force_mavlink1)
 
     def sys_status_encode(self, onboard_control_sensors_present: int, onboard_control_sensors_enabled: int, onboard_control_sensors_health: int, load: int, voltage_battery: int, current_battery: int, battery_remaining: int, drop_rate_comm: int, errors_comm: int, errors_count1: int, errors_count2: int, errors_count3: int, errors_count4: int, onboard_control_sensors_present_extended: int = 0, onboard_control_sensors_enabled_extended: int = 0, onboard_control_sensors_health_extended: int = 0) -> MAVLink_sys_status_message:
         """

@@ -29,6 +29,7 @@ from onboard.mavlink.codec import (
     DecodeError,
     EncodeError,
     FusedTarget,
+    Ack,
     IncompleteChunks,
     NODE_STATES,
     NodeStatus,
@@ -420,6 +421,42 @@ def test_garbage_node_statuses_do_not_decode():
         frame = msg.pack(adapter.packer(EDGE))
         with pytest.raises(DecodeError, match=match):
             receiver.decode(adapter.packer(99).parse_buffer(frame)[0])
+
+
+ACKED = ["SWARMLOC_DEF_ESTIMATE", "SWARMLOC_DEM_ESTIMATE", "SWARMLOC_LOCAL_ESTIMATE", "SWARMLOC_RAW_SAMPLES"]
+
+
+@pytest.mark.parametrize("acked", ACKED)
+@pytest.mark.parametrize("rnd", [0, 65535])
+def test_acks_round_trip(acked, rnd):
+    sent = Ack(CENTRAL, EDGE, acked, rnd)
+    encoded, (back,) = through_the_air(Codec(Quantiser(), 2, CENTRAL, CENTRAL, "def"),
+                                       Codec(Quantiser(), 2, EDGE, CENTRAL, "def"), sent)
+    assert back == sent and encoded[0].payload_bits == 0
+
+
+@pytest.mark.parametrize("codec_id, value, match", [
+    (EDGE, Ack(EDGE, CENTRAL, "SWARMLOC_DEF_ESTIMATE"), "only UAV"),
+    (CENTRAL, Ack(CENTRAL, EDGE, "SWARMLOC_DMM_UPDATE"), "acked"),
+    (CENTRAL, Ack(CENTRAL, 0, "SWARMLOC_DEF_ESTIMATE"), "target"),
+    (CENTRAL, Ack(CENTRAL, EDGE, "SWARMLOC_DEF_ESTIMATE", 70000), "round"),
+])
+def test_acks_that_cannot_travel(codec_id, value, match):
+    with pytest.raises(EncodeError, match=match):
+        Codec(Quantiser(), 2, codec_id, CENTRAL, "def").encode(value)
+
+
+def test_acks_for_someone_else_or_from_an_edge_do_not_decode():
+    frame = Codec(Quantiser(), 2, CENTRAL, CENTRAL, "def").encode(Ack(CENTRAL, EDGE, "SWARMLOC_DEF_ESTIMATE"))[0].frame
+    msg = adapter.packer(99).parse_buffer(frame)[0]
+    with pytest.raises(DecodeError, match="target_system"):
+        Codec(Quantiser(), 2, EDGE + 1, CENTRAL, "def").decode(msg)
+    with pytest.raises(DecodeError, match="method"):
+        Codec(Quantiser(), 2, EDGE, CENTRAL, "dem").decode(msg)
+    forged = d.MAVLink_swarmloc_ack_message(d.MAVLINK_MSG_ID_SWARMLOC_DEF_ESTIMATE, 0, CENTRAL, 5).pack(
+        adapter.packer(EDGE))
+    with pytest.raises(DecodeError, match="only UAV"):
+        Codec(Quantiser(), 2, CENTRAL, CENTRAL, "def").decode(adapter.packer(99).parse_buffer(forged)[0])
 
 
 def test_the_cores_own_link_values_cross():
