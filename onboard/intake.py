@@ -48,6 +48,7 @@ import math
 from bisect import bisect_left
 from collections import Counter, deque
 from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 import pymap3d
@@ -207,8 +208,13 @@ class PositionIntake:
 
     # -- lifecycle ------------------------------------------------------------
 
-    def feed_bytes(self, data: bytes) -> None:
-        """Parse a chunk of a raw MAVLink byte stream; frames may span chunks."""
+    def feed_bytes(self, data: bytes, on_message: Callable[[object, str | None], None] | None = None) -> None:
+        """Parse a chunk of a raw MAVLink byte stream; frames may span chunks.
+
+        ``on_message(msg, reason)`` hears each parsed message with the reason it was
+        rejected, or None (accepted, ignored, or held for the fix after it), so a node
+        can keep every frame with its fate.
+        """
         data = bytes(data)
         self.bytes_received += len(data)
         messages = self._mav.parse_buffer(data)
@@ -219,7 +225,13 @@ class PositionIntake:
                 # The same run of stray bytes, cut by a chunk boundary: already counted.
                 continue
             self._in_stray_run = stray
+            if on_message is None:
+                self.on_message(msg)
+                continue
+            before = self.rejects.copy()
             self.on_message(msg)
+            grew = self.rejects - before
+            on_message(msg, next(iter(grew)) if grew else None)
 
     def on_message(self, msg) -> None:
         """Take one parsed pymavlink message (a ``BAD_DATA`` or unknown one included)."""

@@ -21,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -60,7 +61,7 @@ class Processes:
     children: dict[str, subprocess.Popen] = field(default_factory=dict)
 
     def start(self, name: str, args: list[str], show: bool = False) -> subprocess.Popen:
-        log = open(self.workdir / f"{name}.log", "wb")
+        log = open(self.workdir / f"{name}.log", "ab")
         out = None if show else log
         proc = subprocess.Popen(args, stdout=out, stderr=log, stdin=subprocess.DEVNULL)
         log.close()
@@ -110,18 +111,10 @@ class DemoConfig:
     start_timeout_s: float = 30.0
     #: Per-link settings for the emulator, as its ``--link`` takes them.
     links: tuple[str, ...] = ()
+    #: More options for the emulator and for every node, as their command lines take them.
+    radio_args: tuple[str, ...] = ()
+    node_args: tuple[str, ...] = ()
     json: bool = False
-
-
-def _last_fix(log_path: Path) -> dict | None:
-    if not log_path.exists():
-        return None
-    final = None
-    for line in log_path.read_text().splitlines():
-        rec = json.loads(line)
-        if rec.get("kind") == "fix":
-            final = rec
-    return final
 
 
 def crlb_at_truth(mset: MeasurementSet) -> float | None:
@@ -162,71 +155,125 @@ def summary(cfg: DemoConfig, mset: MeasurementSet, fix: dict, radio: dict, nodes
     return out
 
 
-def run_demo(cfg: DemoConfig, workdir: Path, show: Callable[[str], None] = lambda s: None) -> dict:
-    mset = generate(cfg.scenario, seed=cfg.seed)
-    mission = workdir / "mission.json"
-    dump(mset, mission)
-    procs = Processes(workdir)
-    ids = [u.uav_id for u in mset.uavs]
-    central = ids[0]
-    tau = mset.geometry.tau
-    try:
-        gcs_ready = workdir / "gcs.ready"
-        gcs_log = workdir / "gcs.jsonl"
-        gcs_args = ["gcs", "--listen", "udpin:127.0.0.1:0", "--log", str(gcs_log), "--exit-on-final",
-                    "--timeout", f"{cfg.timeout_s:g}", "--ready-file", str(gcs_ready)]
-        if cfg.json:
-            gcs_args.append("--json")
-        procs.start("gcs", swarmloc_command(*gcs_args), show=not cfg.json)
-        gcs_port = procs.wait_ready("gcs", gcs_ready)["port"]
+class Cluster:
+    """The processes of one run, started one by one so a test can also stop, kill or restart any of them.
 
-        radio_ready, radio_summary = workdir / "radio.ready", workdir / "radio.json"
-        radio_args = ["sim", "radio", "--preset", cfg.radio, "--seed", str(cfg.seed), "--summary", str(radio_summary),
-                      "--ready-file", str(radio_ready), "--method", cfg.method, "--tau", str(tau),
-                      "--quantiser", cfg.quantiser, "--central", str(central)]
-        for uid in ids:
-            radio_args += ["--node", f"{uid}=0"]
+    Ports are taken from each process's ready file, except the ground station's,
+    which is chosen first so that UAV 1 can point at it before the ground station
+    is up (a ground station that joins late).
+    """
+
+    def __init__(self, cfg: DemoConfig, workdir: Path):
+        self.cfg = cfg
+        self.workdir = workdir
+        self.mset = generate(cfg.scenario, seed=cfg.seed)
+        self.mission = workdir / "mission.json"
+        dump(self.mset, self.mission)
+        self.procs = Processes(workdir)
+        self.ids = [u.uav_id for u in self.mset.uavs]
+        self.central = self.ids[0]
+        self.gcs_port = free_udp_port()
+        self.gcs_log = workdir / "gcs.jsonl"
+        self.radio_summary = workdir / "radio.json"
+        self.radio_ports: dict[str, int] = {}
+        self.autopilot_ports: dict[int, int] = {}
+
+    def start_gcs(self, show: bool = False) -> None:
+        ready = self.workdir / "gcs.ready"
+        ready.unlink(missing_ok=True)
+        args = ["gcs", "--listen", f"udpin:127.0.0.1:{self.gcs_port}", "--log", str(self.gcs_log), "--exit-on-final",
+                "--timeout", f"{self.cfg.timeout_s:g}", "--ready-file", str(ready)]
+        if not show:
+            args.append("--json")
+        self.procs.start("gcs", swarmloc_command(*args), show=show)
+        self.procs.wait_ready("gcs", ready)
+
+    def start_radio(self) -> None:
+        cfg = self.cfg
+        ready = self.workdir / "radio.ready"
+        args = ["sim", "radio", "--preset", cfg.radio, "--seed", str(cfg.seed), "--summary", str(self.radio_summary),
+                "--ready-file", str(ready), "--method", cfg.method, "--tau", str(self.mset.geometry.tau),
+                "--quantiser", cfg.quantiser, "--central", str(self.central), *cfg.radio_args]
+        for uid in self.ids:
+            args += ["--node", f"{uid}=0"]
         for link in cfg.links:
-            radio_args += ["--link", link]
-        procs.start("radio", swarmloc_command(*radio_args))
-        radio_ports = procs.wait_ready("radio", radio_ready)["ports"]
+            args += ["--link", link]
+        self.procs.start("radio", swarmloc_command(*args))
+        self.radio_ports = self.procs.wait_ready("radio", ready)["ports"]
 
-        autopilot_ports = {}
-        for uid in ids:
-            node_args = ["uav", "--id", str(uid), "--mission", str(mission), "--method", cfg.method,
-                         "--autopilot", "udpin:127.0.0.1:0", "--cluster", f"udpout:127.0.0.1:{radio_ports[str(uid)]}",
-                         "--quantiser", cfg.quantiser, "--round-timeout", f"{cfg.round_timeout_s:g}",
-                         "--start-timeout", f"{cfg.start_timeout_s:g}",
-                         "--timeout", f"{cfg.timeout_s:g}", "--ready-file", str(workdir / f"uav{uid}.ready"),
-                         "--report", str(workdir / f"uav{uid}.json")]
-            if uid == central:
-                node_args += ["--gcs", f"udpout:127.0.0.1:{gcs_port}"]
-            if cfg.rounds is not None:
-                node_args += ["--rounds", str(cfg.rounds)]
-            procs.start(f"uav{uid}", swarmloc_command(*node_args))
-        for uid in ids:
-            autopilot_ports[uid] = procs.wait_ready(f"uav{uid}", workdir / f"uav{uid}.ready")["autopilot_port"]
-        show(f"{len(ids)} nodes up; flying the vehicles at {cfg.speed:g}x")
-        for uid in ids:
-            procs.start(f"vehicle{uid}", swarmloc_command(
-                "sim", "vehicle", str(mission), "--uav", str(uid), "--to", f"udpout:127.0.0.1:{autopilot_ports[uid]}",
-                "--speed", f"{cfg.speed:g}"))
+    def start_node(self, uid: int, resume: bool = False) -> None:
+        cfg = self.cfg
+        name, ready = f"uav{uid}", self.workdir / f"uav{uid}.ready"
+        ready.unlink(missing_ok=True)
+        args = ["uav", "--id", str(uid), "--mission", str(self.mission), "--method", cfg.method,
+                "--autopilot", f"udpin:127.0.0.1:{self.autopilot_ports.get(uid, 0)}",
+                "--cluster", f"udpout:127.0.0.1:{self.radio_ports[str(uid)]}",
+                "--quantiser", cfg.quantiser, "--round-timeout", f"{cfg.round_timeout_s:g}",
+                "--start-timeout", f"{cfg.start_timeout_s:g}", "--timeout", f"{cfg.timeout_s:g}",
+                "--ready-file", str(ready), "--report", str(self.workdir / f"{name}.json"),
+                "--tlog", str(self.workdir / f"{name}.tlog"), *cfg.node_args]
+        if resume:
+            args.append("--resume")
+        if uid == self.central:
+            args += ["--gcs", f"udpout:127.0.0.1:{self.gcs_port}"]
+        if cfg.rounds is not None:
+            args += ["--rounds", str(cfg.rounds)]
+        self.procs.start(name, swarmloc_command(*args))
 
-        gcs_code = procs.children["gcs"].wait(cfg.timeout_s + READY_TIMEOUT_S)
-        fix = _last_fix(gcs_log)
-        if gcs_code != 0 or fix is None or not fix["final"]:
-            raise DemoError(f"no final fix reached the ground station (exit {gcs_code}); see {workdir}")
-        procs.stop([f"uav{u}" for u in ids] + [f"vehicle{u}" for u in ids])
-        procs.stop(["radio"])
-        radio = json.loads(radio_summary.read_text()) if radio_summary.exists() else {}
+    def wait_node(self, uid: int) -> None:
+        self.autopilot_ports[uid] = self.procs.wait_ready(f"uav{uid}", self.workdir / f"uav{uid}.ready")["autopilot_port"]
+
+    def start_vehicles(self) -> None:
+        for uid in self.ids:
+            self.procs.start(f"vehicle{uid}", swarmloc_command(
+                "sim", "vehicle", str(self.mission), "--uav", str(uid),
+                "--to", f"udpout:127.0.0.1:{self.autopilot_ports[uid]}", "--speed", f"{self.cfg.speed:g}"))
+
+    def fixes(self) -> list[dict]:
+        if not self.gcs_log.exists():
+            return []
+        return [r for r in map(json.loads, self.gcs_log.read_text().splitlines()) if r.get("kind") == "fix"]
+
+    def wait_final_fix(self) -> dict:
+        code = self.procs.children["gcs"].wait(self.cfg.timeout_s + READY_TIMEOUT_S)
+        fixes = self.fixes()
+        if code != 0 or not fixes or not fixes[-1]["final"]:
+            raise DemoError(f"no final fix reached the ground station (exit {code}); see {self.workdir}")
+        return fixes[-1]
+
+    def finish(self, fix: dict) -> dict:
+        """Stop the nodes, vehicles and radio, and gather the summary."""
+        self.procs.stop([n for n in self.procs.children if n.startswith(("uav", "vehicle"))])
+        self.procs.stop(["radio"])
+        radio = json.loads(self.radio_summary.read_text()) if self.radio_summary.exists() else {}
         nodes = {}
-        for uid in ids:
-            report = workdir / f"uav{uid}.json"
+        for uid in self.ids:
+            report = self.workdir / f"uav{uid}.json"
             if report.exists():
                 nodes[str(uid)] = json.loads(report.read_text())
-        return summary(cfg, mset, fix, radio, nodes, workdir)
+        return summary(self.cfg, self.mset, fix, radio, nodes, self.workdir)
+
+
+def free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def run_demo(cfg: DemoConfig, workdir: Path, show: Callable[[str], None] = lambda s: None) -> dict:
+    cluster = Cluster(cfg, workdir)
+    try:
+        cluster.start_gcs(show=not cfg.json)
+        cluster.start_radio()
+        for uid in cluster.ids:
+            cluster.start_node(uid)
+        for uid in cluster.ids:
+            cluster.wait_node(uid)
+        show(f"{len(cluster.ids)} nodes up; flying the vehicles at {cfg.speed:g}x")
+        cluster.start_vehicles()
+        return cluster.finish(cluster.wait_final_fix())
     finally:
-        procs.stop()
+        cluster.procs.stop()
 
 
 # -- the command
@@ -291,8 +338,10 @@ def _main(args: argparse.Namespace) -> int:
         return 2
     if args.rounds is not None and not METHODS[args.method].iterative and args.rounds != 1:
         args.parser.error(f"--rounds: {args.method} is a one-round method")
-    cfg = DemoConfig(scenario, args.seed, args.method, args.rounds, args.radio, args.quantiser, args.speed,
-                     args.timeout, args.round_timeout, args.start_timeout, tuple(args.link), args.json)
+    cfg = DemoConfig(scenario, args.seed, method=args.method, rounds=args.rounds, radio=args.radio,
+                     quantiser=args.quantiser, speed=args.speed, timeout_s=args.timeout,
+                     round_timeout_s=args.round_timeout, start_timeout_s=args.start_timeout, links=tuple(args.link),
+                     json=args.json)
     workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="swarmloc-demo-"))
     workdir.mkdir(parents=True, exist_ok=True)
 

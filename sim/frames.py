@@ -9,15 +9,14 @@ whether it is a simulation or a file.
 from __future__ import annotations
 
 import heapq
-import struct
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Iterable, Iterator
 
 from onboard.mavlink import adapter
+from onboard.tlog import write_record
 
-_STAMP = struct.Struct(">Q")
 
 
 @dataclass(frozen=True)
@@ -62,8 +61,7 @@ def write_tlog(path: str | Path, frames: Iterable[TimedFrame]) -> int:
     count = 0
     with open(path, "wb") as out:
         for f in frames:
-            out.write(_STAMP.pack(int(round(f.t_unix_s * 1e6))))
-            out.write(f.frame)
+            write_record(out, f.t_unix_s, f.frame)
             count += 1
     return count
 

@@ -12,11 +12,12 @@ from pathlib import Path
 
 import numpy as np
 
-from ..estimate_cli import DEFAULT_ROUNDS, _checked, _coords, _positive_float, _positive_int
+from ..estimate_cli import DEFAULT_ROUNDS, _checked, _coords, _non_negative_float, _positive_float, _positive_int
 from ..estimation.methods import METHODS, MethodOptions, make_method
 from ..intake import PositionIntake
 from ..mavlink.codec import Codec, Quantiser
 from ..measurements import MeasurementSetError
+from .journal import NODE_COMPONENT, Journal, read_journal
 from .links import MavlinkLink
 from .plan import NodePlan
 from .protocol import CentralProtocol, EdgeProtocol, ProtocolTiming
@@ -55,6 +56,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="UAV 1: seconds between re-broadcasts to edges that have not answered")
     p.add_argument("--idle-ready", type=_positive_float, default=NodeTiming.idle_ready_s, metavar="S",
                    help="seconds of autopilot silence after which the samples so far are all there is")
+    p.add_argument("--hold", type=_non_negative_float, default=NodeTiming.hold_s, metavar="S",
+                   help="UAV 1: seconds to stay up after the final fix, repeating it (10)")
+    p.add_argument("--tlog", metavar="FILE", help="journal: every frame taken in (with the reason when rejected) and sent")
+    p.add_argument("--resume", action="store_true", help="replay --tlog first: restart where the node left off")
     p.add_argument("--timeout", type=_positive_float, metavar="S", help="give up (exit 1) after S seconds")
     p.add_argument("--ready-file", metavar="FILE", help="written once the links are open (JSON with the autopilot port)")
     p.add_argument("--report", metavar="FILE", help="written at exit: state, rejects, and UAV 1's fixes (JSON)")
@@ -79,6 +84,8 @@ def _main(args: argparse.Namespace) -> int:
         parser.error(f"--rounds: {args.method} is a one-round method")
     if args.init is not None and not method_cls.iterative:
         parser.error(f"--init: {args.method} has no starting point")
+    if args.resume and not args.tlog:
+        parser.error("--resume: needs --tlog, the journal to resume from")
     try:
         plan = NodePlan.load(args.mission)
         plan.uav_index(args.id)
@@ -98,7 +105,8 @@ def _main(args: argparse.Namespace) -> int:
         init = np.array(args.init)
     try:
         g.grid_axes(args.grid_step)
-        codec = Codec(args.quantiser, g.tau, args.id, mission.central_id, args.method)
+        codec = Codec(args.quantiser, g.tau, args.id, mission.central_id, args.method,
+                      source_component=NODE_COMPONENT)
         timing = ProtocolTiming(args.start_timeout, args.round_timeout, args.resend)
     except ValueError as exc:
         return _fail(str(exc))
@@ -111,16 +119,33 @@ def _main(args: argparse.Namespace) -> int:
     except (OSError, ValueError) as exc:
         return _fail(f"cannot open a link: {exc}")
 
+    previous = []
+    journal = None
+    if args.tlog:
+        try:
+            if args.resume and Path(args.tlog).exists():
+                previous = list(read_journal(args.tlog, args.id))
+            elif Path(args.tlog).exists():
+                return _fail(f"--tlog {args.tlog} exists; give --resume to continue it, or another file")
+            journal = Journal(args.tlog, args.id, time.time)
+        except OSError as exc:
+            return _fail(f"--tlog {args.tlog}: {exc.strerror or exc}")
+
     intake = PositionIntake(plan.origin, system_id=args.id)
-    sender = ClusterSender(codec, cluster)
+    sender = ClusterSender(codec, cluster, journal)
+    publisher = None
     if central:
         publisher = FixPublisher(codec, plan, gcs, intake)
         protocol = CentralProtocol(method, args.rounds or DEFAULT_ROUNDS, init, args.quantiser.bits, timing,
                                    sender.send, publisher.publish)
     else:
-        protocol = EdgeProtocol(method, args.id, sender.send)
+        protocol = EdgeProtocol(method, args.id, sender.send, resend_s=args.resend)
     node = Node(args.id, plan, protocol, codec, intake, autopilot, cluster, gcs, time.monotonic,
-                NodeTiming(idle_ready_s=args.idle_ready))
+                NodeTiming(idle_ready_s=args.idle_ready, hold_s=args.hold), publisher=publisher, journal=journal)
+    if previous:
+        used = node.restore(previous, sender)
+        print(f"swarmloc uav {args.id}: resumed from {args.tlog}: {len(previous)} frames, {used} protocol values",
+              file=sys.stderr)
 
     stop = []
 
@@ -140,6 +165,8 @@ def _main(args: argparse.Namespace) -> int:
         for link in (autopilot, cluster, gcs):
             if link is not None:
                 link.close()
+        if journal is not None:
+            journal.close()
     if finished:
         return 0
     if stop:

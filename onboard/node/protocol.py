@@ -52,7 +52,7 @@ import numpy as np
 from ..estimation.linkvalues import BitWidths, PositionBroadcast, RawSamples
 from ..estimation.methods import Method
 from ..estimation.samples import UavSamples
-from ..mavlink.codec import NodeStatus, RawSamplesChunk, chunk_report, reassemble
+from ..mavlink.codec import Ack, NodeStatus, RawSamplesChunk, chunk_report, reassemble
 
 #: The reply type of each iterative method, and the value type of each one-round method.
 _REPLY_TYPE = {
@@ -63,6 +63,14 @@ _REPLY_TYPE = {
     "dem": "DemEstimate",
     "avg": "LocalEstimate",
     "ml": "RawSamplesChunk",
+}
+
+#: The message that carries each value UAV 1 acknowledges.
+ACKED_MESSAGE = {
+    "DefEstimate": "SWARMLOC_DEF_ESTIMATE",
+    "DemEstimate": "SWARMLOC_DEM_ESTIMATE",
+    "LocalEstimate": "SWARMLOC_LOCAL_ESTIMATE",
+    "RawSamplesChunk": "SWARMLOC_RAW_SAMPLES",
 }
 
 #: Node states, as NODE_STATUS carries them.
@@ -116,23 +124,34 @@ class Fix:
     partial: bool
     contributors: tuple[int, ...]
     spent: Spent
+    #: (sender, round) of every value fused, UAV 1's own included, so each accepted value can be traced.
+    inputs: tuple[tuple[int, int], ...] = ()
 
 
 Send = Callable[[object], int]
 
 
 class EdgeProtocol:
-    """An edge UAV's side: answer broadcasts, or send the one value once ready."""
+    """An edge UAV's side: answer every broadcast, or send the one value once ready and resend it until acknowledged.
 
-    def __init__(self, method: Method, uav_id: int, send: Send):
+    An edge keeps no round state beyond its last reply: UAV 1 is authenticated by
+    the link's signature, so a broadcast of an earlier round (UAV 1 restarted) is
+    answered like any other.
+    """
+
+    def __init__(self, method: Method, uav_id: int, send: Send, resend_s: float = ProtocolTiming.resend_s):
         self.method = method
         self.uav_id = uav_id
         self.send = send
+        self.resend_s = resend_s
         self.state = COLLECTING
         self.round = 0
         self.rejects: Counter[str] = Counter()
+        self.resent = 0
         self._samples: UavSamples | None = None
-        self._replies: dict[int, object] = {}
+        self._last: tuple[PositionBroadcast, object] | None = None
+        self._unacked: object | None = None
+        self._sent_s = 0.0
 
     def on_ready(self, samples: UavSamples, now_s: float) -> None:
         if self._samples is not None:
@@ -140,36 +159,49 @@ class EdgeProtocol:
         self._samples = samples
         self.state = READY
         if not self.method.iterative:
-            self.send(self.method.edge(samples, None))
+            self._unacked = self.method.edge(samples, None)
+            self._sent_s = now_s
+            self.send(self._unacked)
             self.state = RUNNING
 
-    def on_value(self, value, now_s: float) -> None:
+    def on_value(self, value, now_s: float) -> str | None:
+        """Act on a value from the cluster link; the reason when it is dropped."""
         if isinstance(value, NodeStatus):
             if value.sender == self.method.mission.central_id and value.state == DONE:
                 self.state = DONE
-            return
+            return None
+        if isinstance(value, Ack):
+            if self._unacked is None or value.acked != ACKED_MESSAGE.get(_REPLY_TYPE[self.method.name]):
+                return self._reject("unexpected_ack")
+            self._unacked = None
+            return None
         if not isinstance(value, PositionBroadcast) or not self.method.iterative:
-            self.rejects["unexpected_value"] += 1
-            return
+            return self._reject("unexpected_value")
         if self._samples is None:
-            self.rejects["broadcast_before_ready"] += 1
-            return
-        k = value.round
-        if k in self._replies:
-            self.rejects["repeated_broadcast"] += 1
-            self.send(self._replies[k])
-            return
-        if self._replies and k < max(self._replies):
-            self.rejects["stale_broadcast"] += 1
-            return
+            return self._reject("broadcast_before_ready")
+        if self._last is not None:
+            last_b, last_reply = self._last
+            if last_b.round == value.round and np.array_equal(last_b.s_enu_m, value.s_enu_m):
+                # The reply was lost, or is still on its way: the same one again.
+                self.resent += 1
+                self.send(last_reply)
+                return None
         reply = self.method.edge(self._samples, value)
-        self._replies = {k: reply}  # only the latest round can be asked for again
-        self.round = k
+        self._last = (value, reply)
+        self.round = value.round
         self.state = RUNNING
         self.send(reply)
+        return None
 
     def tick(self, now_s: float) -> None:
-        """Nothing runs on time at an edge: it only answers."""
+        if self._unacked is not None and self.state != DONE and now_s - self._sent_s >= self.resend_s:
+            self._sent_s = now_s
+            self.resent += 1
+            self.send(self._unacked)
+
+    def _reject(self, reason: str) -> str:
+        self.rejects[reason] += 1
+        return reason
 
     @property
     def done(self) -> bool:
@@ -232,55 +264,93 @@ class CentralProtocol:
             self._ready_s = now_s
             self.state = READY
 
-    def on_value(self, value, now_s: float, air_bytes: int = 0) -> None:
+    def on_value(self, value, now_s: float, air_bytes: int = 0, *, restoring: bool = False) -> str | None:
+        """Take a decoded value from the cluster link; the reason when it is dropped.
+
+        ``restoring`` replays a value accepted before a restart: it is taken again
+        but not acknowledged again.
+        """
         if isinstance(value, NodeStatus):
             if value.sender in self.edges and value.state in (READY, RUNNING, DONE):
                 self._edges_ready.add(value.sender)
-            return
+            return None
         sender = getattr(value, "sender", None)
         if sender not in self.edges:
-            self.rejects["unknown_sender"] += 1
-            return
+            return self._reject("unknown_sender")
         if type(value).__name__ != _REPLY_TYPE[self.method.name]:
-            self.rejects["wrong_method"] += 1
-            return
-        if self.state == DONE:
-            self.rejects["after_the_run"] += 1
-            return
+            return self._reject("wrong_method")
+        bad = check_value(value, self.method.geometry)
+        if bad is not None:
+            return self._reject(bad)
         if self.method.iterative:
-            self._on_reply(value, air_bytes)
-        elif isinstance(value, RawSamplesChunk):
-            self._on_chunk(value, air_bytes)
+            return self._on_reply(value, air_bytes)
+        if isinstance(value, RawSamplesChunk):
+            reason = self._on_chunk(value, air_bytes)
+            chunks = self._chunks_of(sender)
+            if reason in (None, "duplicate", "after_the_run") and chunk_report(chunks.values()).complete:
+                self._ack(value, restoring)
+            return reason
+        replies = self._open.replies if self._open is not None else self._early
+        if sender in replies:
+            reason = self._reject("duplicate")
+        elif self.state == DONE:
+            reason = self._reject("after_the_run")
         else:
-            replies = self._open.replies if self._open is not None else self._early
-            if sender in replies:
-                self.rejects["duplicate"] += 1
-                return
             replies[sender] = value
             self.spent.add(value, self.bits, air_bytes)
+            reason = None
+        # A duplicate means the edge missed the last acknowledgement: acknowledge again.
+        self._ack(value, restoring)
+        return reason
 
-    def _on_reply(self, value, air_bytes: int) -> None:
+    def replay_broadcast(self, broadcast: PositionBroadcast, now_s: float) -> None:
+        """Restore a broadcast this node sent before a restart: the run resumes at its round and iterate."""
+        if not self.method.iterative or self._samples is None:
+            return
         c = self._open
-        if c is None or value.round > c.round:
-            self.rejects["future_round"] += 1
-        elif value.round < c.round:
-            self.rejects["stale_round"] += 1
-        elif value.sender in c.replies:
-            self.rejects["duplicate"] += 1
-        else:
-            c.replies[value.sender] = value
-            self.spent.add(value, self.bits, air_bytes)
+        if c is not None and c.round == broadcast.round:
+            return
+        self.s_enu_m = np.asarray(broadcast.s_enu_m, dtype=float)
+        self.round = broadcast.round
+        self.state = RUNNING
+        self._open = _Collection(broadcast.round, now_s, now_s)
 
-    def _on_chunk(self, chunk: RawSamplesChunk, air_bytes: int) -> None:
-        chunks = (self._open.chunks if self._open is not None else self._early_chunks).setdefault(chunk.sender, {})
+    def _ack(self, value, restoring: bool) -> None:
+        if not restoring:
+            self.send(Ack(self.uav_id, value.sender, ACKED_MESSAGE[type(value).__name__]))
+
+    def _reject(self, reason: str) -> str:
+        self.rejects[reason] += 1
+        return reason
+
+    def _on_reply(self, value, air_bytes: int) -> str | None:
+        c = self._open
+        if self.state == DONE:
+            return self._reject("after_the_run")
+        if c is None or value.round > c.round:
+            return self._reject("future_round")
+        if value.round < c.round:
+            return self._reject("stale_round")
+        if value.sender in c.replies:
+            return self._reject("duplicate")
+        c.replies[value.sender] = value
+        self.spent.add(value, self.bits, air_bytes)
+        return None
+
+    def _chunks_of(self, sender: int) -> dict[int, RawSamplesChunk]:
+        return (self._open.chunks if self._open is not None else self._early_chunks).setdefault(sender, {})
+
+    def _on_chunk(self, chunk: RawSamplesChunk, air_bytes: int) -> str | None:
+        chunks = self._chunks_of(chunk.sender)
         if chunks and next(iter(chunks.values())).total != chunk.total:
-            self.rejects["inconsistent_chunk"] += 1
-            return
+            return self._reject("inconsistent_chunk")
         if chunk.first_index in chunks:
-            self.rejects["duplicate"] += 1
-            return
+            return self._reject("duplicate")
+        if self.state == DONE:
+            return self._reject("after_the_run")
         chunks[chunk.first_index] = chunk
         self.spent.add(chunk, self.bits, air_bytes)
+        return None
 
     # -- time
 
@@ -334,7 +404,8 @@ class CentralProtocol:
         self.s_enu_m = m.fuse(self.s_enu_m, c.round, replies)
         final = c.round + 1 >= self.rounds
         fix = Fix(self.s_enu_m, c.round + 1, final, len(contributors) < 1 + len(self.edges), contributors,
-                  Spent(self.spent.paper_bits, self.spent.payload_bits, self.spent.air_bytes))
+                  Spent(self.spent.paper_bits, self.spent.payload_bits, self.spent.air_bytes),
+                  tuple((sender, c.round) for sender in contributors))
         self.fixes.append(fix)
         self._open = None
         if final:
@@ -354,3 +425,31 @@ class CentralProtocol:
     def done(self) -> bool:
         return self.state == DONE
 
+
+
+def _positive_semidefinite(m: np.ndarray) -> bool:
+    eig = np.linalg.eigvalsh(0.5 * (m + m.T))
+    return bool(eig.min() >= -1e-9 * max(1.0, float(np.abs(eig).max())))
+
+
+def check_value(value, geometry) -> str | None:
+    """Why a well-formed value cannot be right, or None.
+
+    The codec has already refused what is not finite. Here: a FIM or a Gauss-Newton
+    Hessian that is not positive semidefinite (an information matrix always is), a
+    negative DEM weight (the inverse of a variance), and a local estimate outside
+    the AOI (every local search stays inside it). DMM and DSCA iterates may lie
+    outside: UAV 1 projects their mean.
+    """
+    name = type(value).__name__
+    if name == "DefEstimate" and not _positive_semidefinite(value.fim):
+        return "fim_not_psd"
+    if name == "DgnTerms" and not _positive_semidefinite(value.hessian):
+        return "hessian_not_psd"
+    if name == "DemEstimate" and not value.weight >= 0.0:
+        return "negative_weight"
+    if name in ("DefEstimate", "DemEstimate", "LocalEstimate"):
+        tol = 1e-6 * float(np.max(geometry.hi - geometry.lo))
+        if np.any(value.s_enu_m < geometry.lo - tol) or np.any(value.s_enu_m > geometry.hi + tol):
+            return "outside_aoi"
+    return None

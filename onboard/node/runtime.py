@@ -10,7 +10,13 @@ A node is ready when its sample store holds every sample of its plan, or, when
 the autopilot has gone quiet for ``idle_ready_s`` with at least ``tau + 1``
 samples, with those it has (a sample lost on the autopilot link must not stall
 the cluster). UAV 1 relays every node status it hears, and its own, to the ground
-station, next to its fused fixes.
+station, next to its fused fixes, and repeats its latest fix every status
+period, so a ground station that joins late still gets it; after the final fix it
+holds on for ``hold_s`` seconds doing so.
+
+With a :class:`~onboard.node.journal.Journal`, every frame the node takes in is
+written to its tlog, accepted or rejected with the reason, and every frame it
+sends; :meth:`Node.restore` replays such a journal after a restart.
 """
 
 from __future__ import annotations
@@ -19,27 +25,36 @@ from collections import Counter
 from dataclasses import dataclass, replace
 from typing import Callable
 
+from ..estimation.linkvalues import PositionBroadcast
 from ..intake import PositionIntake
 from ..mavlink import adapter
 from ..mavlink.codec import Codec, DecodeError, EncodeError, FusedTarget, NodeStatus
+from .journal import Journal
 from .links import Link, wait_readable
 from .plan import NodePlan
-from .protocol import DONE, FAILED, CentralProtocol, EdgeProtocol, Fix
+from .protocol import COLLECTING, FAILED, CentralProtocol, EdgeProtocol, Fix
 
 
 class ClusterSender:
     """Puts link values on the cluster link through the node's codec."""
 
-    def __init__(self, codec: Codec, cluster: Link):
+    def __init__(self, codec: Codec, cluster: Link, journal: Journal | None = None):
         self.codec = codec
         self.cluster = cluster
+        self.journal = journal
+        #: While a journal is replayed, nothing goes on air.
+        self.muted = False
 
     def send(self, value) -> int:
         """Send ``value``; the bytes it took on air."""
         air = 0
         for e in self.codec.encode(value):
-            self.cluster.write(e.frame)
             air += len(e.frame)
+            if self.muted:
+                continue
+            self.cluster.write(e.frame)
+            if self.journal is not None:
+                self.journal.sent(e.frame)
         return air
 
 
@@ -55,6 +70,12 @@ class FixPublisher:
         self.plan = plan
         self.gcs = gcs
         self.intake = intake
+        self.last_frame: bytes | None = None
+
+    def republish(self) -> None:
+        """The latest fix again, for a ground station that was not listening the first time."""
+        if self.gcs is not None and self.last_frame is not None:
+            self.gcs.write(self.last_frame)
 
     def publish(self, fix: Fix) -> None:
         if self.gcs is None:
@@ -73,6 +94,7 @@ class FixPublisher:
         except EncodeError:
             # A covariance too large for float32 must not cost the fix itself.
             (frame,) = self.codec.encode(replace(target, covariance_enu_m2=None))
+        self.last_frame = frame.frame
         self.gcs.write(frame.frame)
 
 
@@ -80,8 +102,9 @@ class FixPublisher:
 class NodeTiming:
     status_period_s: float = 1.0
     idle_ready_s: float = 5.0
-    #: How long UAV 1 keeps repeating its DONE status after the final fix, so every edge hears it.
-    linger_s: float = 0.5
+    #: How long UAV 1 stays up after the final fix, repeating it and its DONE status,
+    #: so every edge and a late ground station hear them.
+    hold_s: float = 10.0
     poll_s: float = 0.02
 
 
@@ -98,6 +121,10 @@ class Node:
         gcs: Link | None,
         clock: Callable[[], float],
         timing: NodeTiming = NodeTiming(),
+        *,
+        publisher: FixPublisher | None = None,
+        journal: Journal | None = None,
+        verifier: Callable[[bytes], str | None] | None = None,
     ):
         self.uav_id = uav_id
         self.plan = plan
@@ -109,6 +136,9 @@ class Node:
         self.gcs = gcs
         self.clock = clock
         self.timing = timing
+        self.publisher = publisher
+        self.journal = journal
+        self.verifier = verifier
         i = plan.uav_index(uav_id)
         m = plan.mission
         self.samples_planned = m.sample_counts[i]
@@ -133,27 +163,31 @@ class Node:
         data = self.autopilot.read()
         if data:
             self._last_autopilot_s = now
-            self.intake.feed_bytes(data)
+            self.intake.feed_bytes(data, on_message=self._journal_autopilot if self.journal else None)
         self._check_ready(now)
         data = self.cluster.read()
         if data:
-            for msg in self._parser.parse_buffer(data) or ():
-                self._on_cluster(msg, now)
+            self._on_cluster_bytes(data, now)
         self.protocol.tick(now)
         state = self.state
-        if (self._last_status_s is None or now - self._last_status_s >= self.timing.status_period_s
-                or state != self._sent_state or (state == DONE and now - self._last_status_s >= 0.1)):
+        due = self._last_status_s is None or now - self._last_status_s >= self.timing.status_period_s
+        if due or state != self._sent_state:
             self._send_status(now)
+            if due and self.publisher is not None:
+                self.publisher.republish()
         if self.protocol.done and self._done_s is None:
             self._done_s = now
 
     def run(self, should_stop: Callable[[], bool] = lambda: False, timeout_s: float | None = None) -> bool:
-        """Step until the run is over (True), or ``should_stop()``, or ``timeout_s`` (False)."""
+        """Step until the run is over (True), or ``should_stop()``, or ``timeout_s`` (False).
+
+        An edge is over once UAV 1 has said so; UAV 1 holds on ``hold_s`` after its final fix.
+        """
         start = self.clock()
         while not should_stop():
             self.step()
             now = self.clock()
-            if self._done_s is not None and (not self.is_central or now - self._done_s >= self.timing.linger_s):
+            if self._done_s is not None and (not self.is_central or now - self._done_s >= self.timing.hold_s):
                 self._send_status(now)
                 return True
             if timeout_s is not None and now - start >= timeout_s:
@@ -161,10 +195,45 @@ class Node:
             wait_readable([self.autopilot, self.cluster], self.timing.poll_s)
         return False
 
+    def restore(self, entries, sender: ClusterSender) -> int:
+        """Replay a journal written before a restart, with ``sender`` muted; the entries used.
+
+        Its autopilot frames rebuild the sample store; then the cluster values it had
+        accepted and the broadcasts it had sent bring the protocol back where it was.
+        """
+        entries = list(entries)
+        now = self.clock()
+        for e in entries:
+            if e.kind == "autopilot":
+                self.intake.on_message(e.msg)
+        self._check_ready(now)
+        sender.muted = True
+        used = 0
+        try:
+            for e in entries:
+                if e.reason is not None or e.kind == "autopilot":
+                    continue
+                try:
+                    value = self.codec.decode(e.msg)
+                except DecodeError:
+                    continue
+                if e.kind == "sent" and isinstance(value, PositionBroadcast) and self.is_central:
+                    self.protocol.replay_broadcast(value, now)
+                    used += 1
+                elif e.kind == "cluster" and not isinstance(value, NodeStatus):
+                    if self.is_central:
+                        self.protocol.on_value(value, now, air_bytes=len(e.msg.get_msgbuf()), restoring=True)
+                    else:
+                        self.protocol.on_value(value, now)
+                    used += 1
+        finally:
+            sender.muted = False
+        return used
+
     # -- inputs
 
     def _check_ready(self, now: float) -> None:
-        if self.failed or self.protocol.state not in ("collecting",):
+        if self.failed or self.protocol.state != COLLECTING:
             return
         n = len(self.intake.samples)
         quiet = now - self._last_autopilot_s >= self.timing.idle_ready_s
@@ -176,28 +245,55 @@ class Node:
         elif quiet and n and self.intake.fix_times_s.size and n <= self.plan.mission.geometry.tau:
             self.failed = True
 
-    def _on_cluster(self, msg, now: float) -> None:
+    def _journal_autopilot(self, msg, reason: str | None) -> None:
+        if msg.get_type() == "BAD_DATA":
+            self.journal.garbage(len(msg.get_msgbuf()), reason or "bad_data")
+        elif reason is None:
+            self.journal.accepted(msg.get_msgbuf())
+        else:
+            self.journal.rejected(msg.get_msgbuf(), reason)
+
+    def _on_cluster_bytes(self, data: bytes, now: float) -> None:
+        for msg in self._parser.parse_buffer(data) or ():
+            frame = bytes(msg.get_msgbuf())
+            reason = self._on_cluster(msg, frame, now)
+            if self.journal is None or reason == "own_echo":
+                continue
+            if msg.get_type() == "BAD_DATA":
+                self.journal.garbage(len(frame), reason)
+            elif reason is None:
+                self.journal.accepted(frame)
+            else:
+                self.journal.rejected(frame, reason)
+
+    def _on_cluster(self, msg, frame: bytes, now: float) -> str | None:
+        """Take one frame from the cluster link; the reason when it is rejected."""
         kind = msg.get_type()
         if kind == "BAD_DATA":
             self.cluster_rejects["bad_data"] += 1
-            return
+            return "bad_data"
+        if self.verifier is not None:
+            reason = self.verifier(frame)
+            if reason is not None:
+                self.cluster_rejects[reason] += 1
+                return reason
         if msg.get_srcSystem() == self.uav_id:
             self.cluster_ignored["own_echo"] += 1
-            return
+            return "own_echo"
         if not kind.startswith("SWARMLOC_"):
             self.cluster_ignored[kind] += 1
-            return
+            return None
         try:
             value = self.codec.decode(msg)
         except DecodeError:
-            self.cluster_rejects[f"undecodable {kind}"] += 1
-            return
+            reason = f"undecodable_{kind[len('SWARMLOC_'):].lower()}"
+            self.cluster_rejects[reason] += 1
+            return reason
         if isinstance(value, NodeStatus) and self.is_central and self.gcs is not None:
-            self.gcs.write(bytes(msg.get_msgbuf()))
+            self.gcs.write(frame)
         if self.is_central:
-            self.protocol.on_value(value, now, air_bytes=len(msg.get_msgbuf()))
-        else:
-            self.protocol.on_value(value, now)
+            return self.protocol.on_value(value, now, air_bytes=len(frame))
+        return self.protocol.on_value(value, now)
 
     # -- outputs
 
@@ -219,6 +315,8 @@ class Node:
         )
         (frame,) = self.codec.encode(status)
         self.cluster.write(frame.frame)
+        if self.journal is not None:
+            self.journal.sent(frame.frame)
         if self.gcs is not None:
             self.gcs.write(frame.frame)
         self._last_status_s = now
@@ -238,12 +336,18 @@ class Node:
             "cluster_rejects": dict(self.cluster_rejects),
             "protocol_rejects": dict(self.protocol.rejects),
         }
+        if self.journal is not None:
+            out["journal"] = {"path": str(self.journal.path), "accepted": self.journal.accepted_frames,
+                              "rejected": self.journal.rejected_frames, "sent": self.journal.sent_frames}
         if self.is_central:
+            g = self.plan.mission.geometry
             out["fixes"] = [
                 {"rounds_done": f.rounds_done, "final": f.final, "partial": f.partial,
-                 "contributors": list(f.contributors), "estimate_enu_m": self.plan.mission.geometry.lift(
-                     f.s_enu_m).tolist(), "paper_bits": f.spent.paper_bits, "payload_bits": f.spent.payload_bits,
-                 "air_bytes": f.spent.air_bytes}
+                 "contributors": list(f.contributors), "inputs": [list(i) for i in f.inputs],
+                 "estimate_enu_m": g.lift(f.s_enu_m).tolist(), "paper_bits": f.spent.paper_bits,
+                 "payload_bits": f.spent.payload_bits, "air_bytes": f.spent.air_bytes}
                 for f in self.protocol.fixes
             ]
+        else:
+            out["resent"] = self.protocol.resent
         return out

@@ -8,8 +8,8 @@ import pytest
 from onboard.estimation.linkvalues import PositionBroadcast
 from onboard.estimation.methods import METHODS, MethodOptions, make_method, run
 from onboard.mavlink import adapter
-from onboard.mavlink.codec import Codec, NodeStatus, Quantiser
-from onboard.node.protocol import CentralProtocol, EdgeProtocol, ProtocolTiming
+from onboard.mavlink.codec import Ack, Codec, NodeStatus, Quantiser
+from onboard.node.protocol import CentralProtocol, EdgeProtocol, ProtocolTiming, check_value
 from sim.scenario import ScenarioConfig, generate
 
 ROUNDS = 4
@@ -152,7 +152,7 @@ def test_stale_future_duplicate_and_stranger_replies_are_counted(mset):
     assert not central.fixes[0].partial
 
 
-def test_an_edge_repeats_its_reply_to_a_repeated_broadcast(mset):
+def test_an_edge_repeats_its_reply_to_a_repeated_broadcast_and_answers_any_other(mset):
     method = make_method("dgn", mset.mission, MethodOptions())
     sent = []
     edge = EdgeProtocol(method, mset.uavs[1].uav_id, lambda v: sent.append(v) or 0)
@@ -164,8 +164,11 @@ def test_an_edge_repeats_its_reply_to_a_repeated_broadcast(mset):
     edge.on_value(b, 0.2)
     assert len(sent) == 2 and sent[0] is sent[1]
     edge.on_value(PositionBroadcast(1, b.s_enu_m), 0.3)
+    # An earlier round again: UAV 1 restarted and resumed there. It gets a fresh answer.
     edge.on_value(b, 0.4)
-    assert edge.rejects["stale_broadcast"] == 1 and len(sent) == 3
+    assert len(sent) == 4 and sent[3] is not sent[0] and sent[3].round == 0
+    np.testing.assert_array_equal(sent[3].hessian, sent[0].hessian)
+    assert edge.resent == 1
 
 
 def test_the_run_starts_without_an_edge_that_never_reports(mset):
@@ -181,3 +184,67 @@ def test_the_run_starts_without_an_edge_that_never_reports(mset):
     assert central.state == "running"
     central.tick(3.0)
     assert central.done and fixes[0].contributors == (mset.mission.central_id,) and fixes[0].partial
+
+
+def test_a_one_round_edge_resends_until_acknowledged(mset):
+    method = make_method("def", mset.mission, MethodOptions())
+    sent = []
+    edge = EdgeProtocol(method, mset.uavs[1].uav_id, lambda v: sent.append(v) or 0, resend_s=1.0)
+    edge.on_ready(mset.uavs[1], 0.0)
+    edge.tick(0.5)
+    assert len(sent) == 1
+    edge.tick(1.0)
+    edge.tick(2.0)
+    assert len(sent) == 3 and sent[0] is sent[1] is sent[2]
+    assert edge.on_value(Ack(mset.mission.central_id, edge.uav_id, "SWARMLOC_DEM_ESTIMATE"), 2.1) == "unexpected_ack"
+    assert edge.on_value(Ack(mset.mission.central_id, edge.uav_id, "SWARMLOC_DEF_ESTIMATE"), 2.2) is None
+    edge.tick(5.0)
+    assert len(sent) == 3
+
+
+def test_uav1_acknowledges_every_copy_of_a_one_round_value(mset):
+    method = make_method("dem", mset.mission, MethodOptions())
+    sent = []
+    central = CentralProtocol(method, 1, None, Quantiser().bits, ProtocolTiming(), lambda v: sent.append(v) or 0,
+                              lambda f: None)
+    value = method.edge(mset.uavs[1], None)
+    assert central.on_value(value, 0.0) is None
+    assert central.on_value(value, 0.1) == "duplicate"
+    assert [type(v).__name__ for v in sent] == ["Ack", "Ack"]
+    assert all(a.target == value.sender and a.acked == "SWARMLOC_DEM_ESTIMATE" for a in sent)
+    assert central.on_value(value, 0.2, restoring=True) == "duplicate" and len(sent) == 2
+
+
+def _with(value, **changes):
+    return type(value)(**{**value.__dict__, **changes})
+
+
+def test_well_formed_values_that_cannot_be_right_are_dropped(mset):
+    g = mset.geometry
+    cases = []
+    for name in ("def", "dem", "avg", "dgn"):
+        method = make_method(name, mset.mission, MethodOptions())
+        b = PositionBroadcast(0, g.centre_m) if method.iterative else None
+        cases.append((method, method.edge(mset.uavs[1], b)))
+    (m_def, v_def), (m_dem, v_dem), (m_avg, v_avg), (m_dgn, v_dgn) = cases
+    flipped = np.diag([1.0, -1.0]) * np.max(np.abs(v_def.fim))
+    bad = [
+        (m_def, _with(v_def, fim=flipped), "fim_not_psd"),
+        (m_def, _with(v_def, s_enu_m=g.hi + 100.0), "outside_aoi"),
+        (m_dem, _with(v_dem, weight=-1e-9), "negative_weight"),
+        (m_avg, _with(v_avg, s_enu_m=g.lo - 100.0), "outside_aoi"),
+        (m_dgn, _with(v_dgn, hessian=-v_dgn.hessian), "hessian_not_psd"),
+    ]
+    for method, value, reason in bad:
+        fixes = []
+        central = CentralProtocol(method, 1, None, Quantiser().bits, ProtocolTiming(), lambda v: 0, fixes.append)
+        if method.iterative:
+            central.on_ready(mset.uavs[0], 0.0)
+            for u in mset.uavs[1:]:
+                central.on_value(NodeStatus(u.uav_id, "ready", method.name, u.count, u.count, 0), 0.0)
+            central.tick(0.0)
+        assert central.on_value(value, 0.1) == reason
+        assert central.rejects[reason] == 1
+    # The unaltered values pass the same checks.
+    for method, value in cases:
+        assert check_value(value, g) is None
