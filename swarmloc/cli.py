@@ -9,7 +9,7 @@ import argparse
 import sys
 
 from groundstation import cli as groundstation_cli
-from onboard import estimate_cli, measurements_cli
+from onboard import estimate_cli, key_cli, measurements_cli
 from onboard.node import cli as node_cli
 from sim import cli as sim_cli
 from sim import demo
@@ -24,6 +24,7 @@ def build_parser() -> argparse.ArgumentParser:
     sim_cli.register(sub)
     demo.register(sub)
     groundstation_cli.register(sub)
+    key_cli.register(sub)
     return parser
 
 
