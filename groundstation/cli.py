@@ -28,7 +28,9 @@ from rich.console import Console, RenderableType
 from rich.live import Live
 
 from onboard.mavlink import adapter
+from onboard.key_cli import add_signing_arguments, signing_from_args
 from onboard.mavlink.codec import Codec, DecodeError, FusedTarget, Quantiser
+from onboard.mavlink.signing import SignatureVerifier, SigningKeyError
 
 from .state import GroundState, Snapshot
 from .view import fix_record, node_record, render
@@ -110,6 +112,7 @@ class GroundStation:
         source: str | None = None,
         central_id: int = CENTRAL_ID,
         refresh_per_s: float = REFRESH_PER_S,
+        verifier: Callable[[bytes], str | None] | None = None,
     ):
         self.codec = codec
         self.state = state
@@ -118,6 +121,7 @@ class GroundStation:
         self.screen = screen
         self.source = source
         self.central_id = central_id
+        self.verifier = verifier
         self._refresh_s = 1.0 / refresh_per_s
         self._drawn_t_s: float | None = None
 
@@ -133,6 +137,11 @@ class GroundStation:
         if kind == "BAD_DATA":
             self.state.on_reject("bad data", t_s, str(getattr(msg, "reason", "")) or None)
             return
+        if self.verifier is not None:
+            reason = self.verifier(bytes(msg.get_msgbuf()))
+            if reason is not None:
+                self.state.on_reject(f"signature {reason}", t_s, f"{kind} from system {msg.get_srcSystem()}")
+                return
         if kind not in (_FUSED, _STATUS):
             self.state.on_reject(f"ignored {kind}", t_s)
             return
@@ -244,6 +253,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--exit-on-final", action="store_true", help="exit 0 once the final fix is shown")
     p.add_argument("--timeout", type=_positive, metavar="S", help="exit 1 if no final fix arrived within S seconds")
     p.add_argument("--ready-file", metavar="FILE", help='write {"port": PORT} to FILE once listening')
+    add_signing_arguments(p)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -282,6 +292,11 @@ def run(args: argparse.Namespace, clock: Callable[[], float], stdout: TextIO, st
 def _run(args: argparse.Namespace, clock: Callable[[], float], stdout: TextIO, stderr: TextIO,
          stop: _StopFlag) -> int:
     try:
+        key, allow_unsigned = signing_from_args(args)
+    except SigningKeyError as exc:
+        return _fail(str(exc), stderr, 2)
+    verifier = None if key is None else SignatureVerifier(key, time.time, allow_unsigned=allow_unsigned).check
+    try:
         conn = adapter.connect(args.listen, source_system=GCS_SYSTEM_ID)
     except (OSError, ValueError) as exc:
         return _fail(f"cannot open {args.listen}: {exc}", stderr, 2)
@@ -301,7 +316,8 @@ def _run(args: argparse.Namespace, clock: Callable[[], float], stdout: TextIO, s
     screen = None if args.json else Screen(Console(file=stdout))
     port = _bound_port(conn)
     source = args.listen if port is None or args.listen.endswith(f":{port}") else f"{args.listen} (port {port})"
-    station = GroundStation(ground_codec(), GroundState(), clock, sinks=sinks, screen=screen, source=source)
+    station = GroundStation(ground_codec(), GroundState(), clock, sinks=sinks, screen=screen, source=source,
+                            verifier=verifier)
     outcome = "stopped"
     try:
         if screen is not None:

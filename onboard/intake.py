@@ -208,8 +208,14 @@ class PositionIntake:
 
     # -- lifecycle ------------------------------------------------------------
 
-    def feed_bytes(self, data: bytes, on_message: Callable[[object, str | None], None] | None = None) -> None:
-        """Parse a chunk of a raw MAVLink byte stream; frames may span chunks.
+    def feed_bytes(
+        self, data: bytes, on_message: Callable[[object, str | None], None] | None = None, *, datagram: bool = False
+    ) -> None:
+        """Parse a chunk of a raw MAVLink byte stream; frames may span chunks, unless ``datagram``.
+
+        With ``datagram`` the chunk is one UDP datagram, which holds whole frames: what
+        is left of a frame at its end is counted as ``truncated_frame`` and dropped,
+        so it cannot swallow the next datagram.
 
         ``on_message(msg, reason)`` hears each parsed message with the reason it was
         rejected, or None (accepted, ignored, or held for the fix after it), so a node
@@ -232,6 +238,14 @@ class PositionIntake:
             self.on_message(msg)
             grew = self.rejects - before
             on_message(msg, next(iter(grew)) if grew else None)
+        if datagram:
+            left = self._mav.buf_len()
+            if left:
+                self.received += 1
+                self.rejects["truncated_frame"] += 1
+                self.bytes_consumed += left
+                self._mav = adapter.packer(0)
+            self._in_stray_run = False
 
     def on_message(self, msg) -> None:
         """Take one parsed pymavlink message (a ``BAD_DATA`` or unknown one included)."""

@@ -35,6 +35,7 @@ import numpy as np
 from onboard.estimate_cli import DEFAULT_ROUNDS, _positive_float, _positive_int
 from onboard.estimation.methods import METHODS
 from onboard.estimation.model import crlb_rmse_m, fisher_information
+from onboard.mavlink.signing import new_key, write_key
 from onboard.measurements import MeasurementSet, dump
 
 from .scenario import TRAJECTORIES, ScenarioConfig, generate
@@ -114,6 +115,8 @@ class DemoConfig:
     #: More options for the emulator and for every node, as their command lines take them.
     radio_args: tuple[str, ...] = ()
     node_args: tuple[str, ...] = ()
+    #: Sign every cluster and ground-station frame with a key made for the run.
+    signed: bool = True
     json: bool = False
 
 
@@ -177,12 +180,18 @@ class Cluster:
         self.radio_summary = workdir / "radio.json"
         self.radio_ports: dict[str, int] = {}
         self.autopilot_ports: dict[int, int] = {}
+        self.key_args: list[str] = []
+        if cfg.signed:
+            key_file = workdir / "cluster.key"
+            if not key_file.exists():
+                write_key(key_file, new_key())
+            self.key_args = ["--key-file", str(key_file)]
 
     def start_gcs(self, show: bool = False) -> None:
         ready = self.workdir / "gcs.ready"
         ready.unlink(missing_ok=True)
         args = ["gcs", "--listen", f"udpin:127.0.0.1:{self.gcs_port}", "--log", str(self.gcs_log), "--exit-on-final",
-                "--timeout", f"{self.cfg.timeout_s:g}", "--ready-file", str(ready)]
+                "--timeout", f"{self.cfg.timeout_s:g}", "--ready-file", str(ready), *self.key_args]
         if not show:
             args.append("--json")
         self.procs.start("gcs", swarmloc_command(*args), show=show)
@@ -211,7 +220,7 @@ class Cluster:
                 "--quantiser", cfg.quantiser, "--round-timeout", f"{cfg.round_timeout_s:g}",
                 "--start-timeout", f"{cfg.start_timeout_s:g}", "--timeout", f"{cfg.timeout_s:g}",
                 "--ready-file", str(ready), "--report", str(self.workdir / f"{name}.json"),
-                "--tlog", str(self.workdir / f"{name}.tlog"), *cfg.node_args]
+                "--tlog", str(self.workdir / f"{name}.tlog"), *self.key_args, *cfg.node_args]
         if resume:
             args.append("--resume")
         if uid == self.central:
@@ -299,6 +308,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--link", action="append", default=[], metavar="A-B:KEY=VALUE[,...]",
                    help="settings of one directed radio link, as `sim radio --link`; repeat")
     p.add_argument("--workdir", metavar="DIR", help="keep the mission, logs and reports here (default: a temp folder)")
+    p.add_argument("--unsigned", action="store_true", help="run the links without MAVLink 2 signing")
     p.add_argument("--json", action="store_true", help="no live view; print the summary as one JSON object")
     p.set_defaults(handler=_main, parser=p)
 
@@ -341,7 +351,7 @@ def _main(args: argparse.Namespace) -> int:
     cfg = DemoConfig(scenario, args.seed, method=args.method, rounds=args.rounds, radio=args.radio,
                      quantiser=args.quantiser, speed=args.speed, timeout_s=args.timeout,
                      round_timeout_s=args.round_timeout, start_timeout_s=args.start_timeout, links=tuple(args.link),
-                     json=args.json)
+                     json=args.json, signed=not args.unsigned)
     workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="swarmloc-demo-"))
     workdir.mkdir(parents=True, exist_ok=True)
 

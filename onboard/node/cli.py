@@ -15,7 +15,9 @@ import numpy as np
 from ..estimate_cli import DEFAULT_ROUNDS, _checked, _coords, _non_negative_float, _positive_float, _positive_int
 from ..estimation.methods import METHODS, MethodOptions, make_method
 from ..intake import PositionIntake
+from ..key_cli import add_signing_arguments, signing_from_args
 from ..mavlink.codec import Codec, Quantiser
+from ..mavlink.signing import SignatureVerifier, SigningKeyError, sign_outgoing
 from ..measurements import MeasurementSetError
 from .journal import NODE_COMPONENT, Journal, read_journal
 from .links import MavlinkLink
@@ -61,6 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--tlog", metavar="FILE", help="journal: every frame taken in (with the reason when rejected) and sent")
     p.add_argument("--resume", action="store_true", help="replay --tlog first: restart where the node left off")
     p.add_argument("--timeout", type=_positive_float, metavar="S", help="give up (exit 1) after S seconds")
+    add_signing_arguments(p)
     p.add_argument("--ready-file", metavar="FILE", help="written once the links are open (JSON with the autopilot port)")
     p.add_argument("--report", metavar="FILE", help="written at exit: state, rejects, and UAV 1's fixes (JSON)")
     p.set_defaults(handler=_main, parser=p)
@@ -90,6 +93,10 @@ def _main(args: argparse.Namespace) -> int:
         plan = NodePlan.load(args.mission)
         plan.uav_index(args.id)
     except MeasurementSetError as exc:
+        return _fail(str(exc))
+    try:
+        key, allow_unsigned = signing_from_args(args)
+    except SigningKeyError as exc:
         return _fail(str(exc))
     mission = plan.mission
     central = args.id == mission.central_id
@@ -131,6 +138,14 @@ def _main(args: argparse.Namespace) -> int:
         except OSError as exc:
             return _fail(f"--tlog {args.tlog}: {exc.strerror or exc}")
 
+    verifier = None
+    if key is not None:
+        # The cluster and the ground-station links share the frames the codec signs.
+        sign_outgoing(codec.mav, key, link_id=0, clock_s=time.time)
+        verifier = SignatureVerifier(key, time.time, allow_unsigned=allow_unsigned).check
+    else:
+        print(f"swarmloc uav {args.id}: no --key-file: cluster frames are neither signed nor checked", file=sys.stderr)
+
     intake = PositionIntake(plan.origin, system_id=args.id)
     sender = ClusterSender(codec, cluster, journal)
     publisher = None
@@ -141,7 +156,8 @@ def _main(args: argparse.Namespace) -> int:
     else:
         protocol = EdgeProtocol(method, args.id, sender.send, resend_s=args.resend)
     node = Node(args.id, plan, protocol, codec, intake, autopilot, cluster, gcs, time.monotonic,
-                NodeTiming(idle_ready_s=args.idle_ready, hold_s=args.hold), publisher=publisher, journal=journal)
+                NodeTiming(idle_ready_s=args.idle_ready, hold_s=args.hold), publisher=publisher, journal=journal,
+                verifier=verifier)
     if previous:
         used = node.restore(previous, sender)
         print(f"swarmloc uav {args.id}: resumed from {args.tlog}: {len(previous)} frames, {used} protocol values",

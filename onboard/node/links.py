@@ -18,8 +18,11 @@ MAX_READS_PER_POLL = 256
 
 
 class Link(Protocol):
-    def read(self) -> bytes:
-        """Everything that has arrived, without blocking (b"" when nothing has)."""
+    #: Whether each chunk :meth:`read` returns is one datagram, holding whole frames.
+    datagrams: bool
+
+    def read(self) -> list[bytes]:
+        """Every chunk that has arrived, without blocking (empty when nothing has)."""
 
     def write(self, data: bytes) -> None: ...
 
@@ -34,6 +37,9 @@ class MavlinkLink:
     def __init__(self, url: str, source_system: int):
         self.url = url
         self._conn = adapter.connect(url, source_system)
+        # A UDP datagram carries whole frames, so a parser can start afresh at each one and
+        # a truncated or stray frame cannot swallow the datagram behind it.
+        self.datagrams = url.split(":", 1)[0] in ("udp", "udpin", "udpout", "udpbcast")
 
     @property
     def port(self) -> int | None:
@@ -44,14 +50,14 @@ class MavlinkLink:
         except OSError:
             return None
 
-    def read(self) -> bytes:
+    def read(self) -> list[bytes]:
         chunks = []
         for _ in range(MAX_READS_PER_POLL):
             data = self._conn.recv(65535)
             if not data:
                 break
             chunks.append(bytes(data) if not isinstance(data, str) else data.encode("latin-1"))
-        return b"".join(chunks)
+        return chunks
 
     def write(self, data: bytes) -> None:
         self._conn.write(data)

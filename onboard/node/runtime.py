@@ -70,12 +70,16 @@ class FixPublisher:
         self.plan = plan
         self.gcs = gcs
         self.intake = intake
-        self.last_frame: bytes | None = None
+        self.last: FusedTarget | None = None
 
     def republish(self) -> None:
-        """The latest fix again, for a ground station that was not listening the first time."""
-        if self.gcs is not None and self.last_frame is not None:
-            self.gcs.write(self.last_frame)
+        """The latest fix again, for a ground station that was not listening the first time.
+
+        Encoded anew, so that on a signed link each copy has a fresh timestamp and is
+        not taken for a replay.
+        """
+        if self.gcs is not None and self.last is not None:
+            self.gcs.write(self._encode(self.last))
 
     def publish(self, fix: Fix) -> None:
         if self.gcs is None:
@@ -90,12 +94,17 @@ class FixPublisher:
             paper_bits=fix.spent.paper_bits, payload_bits=fix.spent.payload_bits, air_bytes=fix.spent.air_bytes,
         )
         try:
-            (frame,) = self.codec.encode(target)
+            frame = self._encode(target)
         except EncodeError:
             # A covariance too large for float32 must not cost the fix itself.
-            (frame,) = self.codec.encode(replace(target, covariance_enu_m2=None))
-        self.last_frame = frame.frame
-        self.gcs.write(frame.frame)
+            target = replace(target, covariance_enu_m2=None)
+            frame = self._encode(target)
+        self.last = target
+        self.gcs.write(frame)
+
+    def _encode(self, target: FusedTarget) -> bytes:
+        (frame,) = self.codec.encode(target)
+        return frame.frame
 
 
 @dataclass(frozen=True)
@@ -160,13 +169,14 @@ class Node:
 
     def step(self) -> None:
         now = self.clock()
-        data = self.autopilot.read()
-        if data:
+        chunks = self.autopilot.read()
+        if chunks:
             self._last_autopilot_s = now
-            self.intake.feed_bytes(data, on_message=self._journal_autopilot if self.journal else None)
+        for data in chunks:
+            self.intake.feed_bytes(data, on_message=self._journal_autopilot if self.journal else None,
+                                   datagram=self.autopilot.datagrams)
         self._check_ready(now)
-        data = self.cluster.read()
-        if data:
+        for data in self.cluster.read():
             self._on_cluster_bytes(data, now)
         self.protocol.tick(now)
         state = self.state
@@ -254,7 +264,8 @@ class Node:
             self.journal.rejected(msg.get_msgbuf(), reason)
 
     def _on_cluster_bytes(self, data: bytes, now: float) -> None:
-        for msg in self._parser.parse_buffer(data) or ():
+        parser = adapter.packer(self.uav_id) if self.cluster.datagrams else self._parser
+        for msg in parser.parse_buffer(data) or ():
             frame = bytes(msg.get_msgbuf())
             reason = self._on_cluster(msg, frame, now)
             if self.journal is None or reason == "own_echo":
@@ -265,6 +276,10 @@ class Node:
                 self.journal.accepted(frame)
             else:
                 self.journal.rejected(frame, reason)
+        if self.cluster.datagrams and parser.buf_len():
+            self.cluster_rejects["truncated_frame"] += 1
+            if self.journal is not None:
+                self.journal.garbage(parser.buf_len(), "truncated_frame")
 
     def _on_cluster(self, msg, frame: bytes, now: float) -> str | None:
         """Take one frame from the cluster link; the reason when it is rejected."""
