@@ -126,6 +126,8 @@ class Fix:
     spent: Spent
     #: (sender, round) of every value fused, UAV 1's own included, so each accepted value can be traced.
     inputs: tuple[tuple[int, int], ...] = ()
+    #: Seconds from UAV 1 having its own samples to this fix.
+    after_ready_s: float = 0.0
 
 
 Send = Callable[[object], int]
@@ -405,7 +407,7 @@ class CentralProtocol:
         final = c.round + 1 >= self.rounds
         fix = Fix(self.s_enu_m, c.round + 1, final, len(contributors) < 1 + len(self.edges), contributors,
                   Spent(self.spent.paper_bits, self.spent.payload_bits, self.spent.air_bytes),
-                  tuple((sender, c.round) for sender in contributors))
+                  tuple((sender, c.round) for sender in contributors), now_s - self._ready_s)
         self.fixes.append(fix)
         self._open = None
         if final:

@@ -360,7 +360,8 @@ class Node:
                 {"rounds_done": f.rounds_done, "final": f.final, "partial": f.partial,
                  "contributors": list(f.contributors), "inputs": [list(i) for i in f.inputs],
                  "estimate_enu_m": g.lift(f.s_enu_m).tolist(), "paper_bits": f.spent.paper_bits,
-                 "payload_bits": f.spent.payload_bits, "air_bytes": f.spent.air_bytes}
+                 "payload_bits": f.spent.payload_bits, "air_bytes": f.spent.air_bytes,
+                 "after_ready_s": f.after_ready_s}
                 for f in self.protocol.fixes
             ]
         else:
