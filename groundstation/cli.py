@@ -27,8 +27,9 @@ from typing import Callable, Iterable, TextIO
 from rich.console import Console, RenderableType
 from rich.live import Live
 
-from onboard.mavlink import adapter
+from onboard.cli_types import positive_float
 from onboard.key_cli import add_signing_arguments, signing_from_args
+from onboard.mavlink import adapter
 from onboard.mavlink.codec import Codec, DecodeError, FusedTarget, Quantiser
 from onboard.mavlink.signing import SignatureVerifier, SigningKeyError
 
@@ -235,23 +236,13 @@ def _summary(snap: Snapshot) -> str:
             + (f" ({rejects})" if rejects else ""))
 
 
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = 0.0
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number of seconds, got {text!r}")
-    return value
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", required=True, metavar="URL",
                    help="MAVLink URL to read UAV 1 from, e.g. udpin:127.0.0.1:14550 (port 0: any free port)")
     p.add_argument("--json", action="store_true", help="one JSON line per fix and node status instead of the view")
     p.add_argument("--log", metavar="FILE", help="also write the JSON lines to FILE")
     p.add_argument("--exit-on-final", action="store_true", help="exit 0 once the final fix is shown")
-    p.add_argument("--timeout", type=_positive, metavar="S", help="exit 1 if no final fix arrived within S seconds")
+    p.add_argument("--timeout", type=positive_float, metavar="S", help="exit 1 if no final fix arrived within S seconds")
     p.add_argument("--ready-file", metavar="FILE", help='write {"port": PORT} to FILE once listening')
     add_signing_arguments(p)
 

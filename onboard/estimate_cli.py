@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from .cli_types import coords, non_negative_float, positive_float, positive_int
 from .estimation.linkvalues import BitWidths, raw_data_bits
 from .estimation.methods import METHODS, MethodOptions, Run, make_method, run
 from .estimation.model import crlb_rmse_m, fisher_information
@@ -65,64 +66,40 @@ def _summary(rep: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
-def _coords(text: str) -> list[float]:
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected X,Y or X,Y,Z in metres, got {text!r}") from None
-    if len(values) not in (2, 3) or not all(np.isfinite(values)):
-        raise argparse.ArgumentTypeError(f"expected X,Y or X,Y,Z in metres, got {text!r}")
-    return values
-
-
-def _checked(convert, accept, wanted: str):
-    """An argparse type: ``convert``, then refuse what ``accept`` rejects, naming what was ``wanted``."""
-
-    def parse(text: str):
-        try:
-            value = convert(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"expected {wanted}, got {text!r}") from None
-        if not accept(value):
-            raise argparse.ArgumentTypeError(f"expected {wanted}, got {text!r}")
-        return value
-
-    return parse
-
-
-_positive_int = _checked(int, lambda v: v >= 1, "a positive integer")
-_positive_float = _checked(float, lambda v: np.isfinite(v) and v > 0, "a positive number")
-_non_negative_float = _checked(float, lambda v: np.isfinite(v) and v >= 0, "a number of at least 0")
-
-
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("estimate", help="estimate the emitter position from a measurement set")
     p.add_argument("file", help="measurement set (JSON); - reads standard input")
     p.add_argument("--method", choices=list(METHODS), default="def")
-    p.add_argument("--rounds", type=_positive_int, help=f"rounds of dmm, dgn, dsca (default {DEFAULT_ROUNDS})")
+    p.add_argument("--rounds", type=positive_int, help=f"rounds of dmm, dgn, dsca (default {DEFAULT_ROUNDS})")
     p.add_argument(
         "--init",
-        type=_coords,
+        type=coords,
         metavar="X,Y[,Z]",
         help="start of the iterative methods (default: AOI centre); write --init=-X,Y for a negative X",
     )
-    p.add_argument("--grid-step", type=_positive_float, default=200.0, metavar="D", help="grid step in metres (200)")
+    p.add_argument("--grid-step", type=positive_float, default=200.0, metavar="D", help="grid step in metres (200)")
     p.add_argument("--refine", action="store_true", help="polish each local grid estimate with Levenberg-Marquardt")
-    p.add_argument("--alpha0", type=_positive_float, default=MethodOptions.alpha0, help="DSCA first step size")
-    p.add_argument("--epsilon", type=_non_negative_float, default=MethodOptions.epsilon, help="DSCA step decay")
-    p.add_argument("--p-bits", type=_positive_int, default=32, help="bits per position element (32)")
-    p.add_argument("--q-bits", type=_positive_int, default=32, help="bits per weight element (32)")
+    p.add_argument("--alpha0", type=positive_float, default=MethodOptions.alpha0, help="DSCA first step size")
+    p.add_argument("--epsilon", type=non_negative_float, default=MethodOptions.epsilon, help="DSCA step decay")
+    p.add_argument("--p-bits", type=positive_int, default=32, help="bits per position element (32)")
+    p.add_argument("--q-bits", type=positive_int, default=32, help="bits per weight element (32)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(handler=_main, parser=p)
 
 
+def check_round_options(parser: argparse.ArgumentParser, args: argparse.Namespace) -> None:
+    """``--rounds`` and ``--init`` only mean something to the iterative methods."""
+    if METHODS[args.method].iterative:
+        return
+    if args.rounds is not None and args.rounds != 1:
+        parser.error(f"--rounds: {args.method} is a one-round method")
+    if getattr(args, "init", None) is not None:
+        parser.error(f"--init: {args.method} has no starting point; it applies to dmm, dgn and dsca")
+
+
 def _main(args: argparse.Namespace) -> int:
     parser: argparse.ArgumentParser = args.parser
-    method_cls = METHODS[args.method]
-    if args.rounds is not None and not method_cls.iterative and args.rounds != 1:
-        parser.error(f"--rounds: {args.method} is a one-round method")
-    if args.init is not None and not method_cls.iterative:
-        parser.error(f"--init: {args.method} has no starting point; it applies to dmm, dgn and dsca")
+    check_round_options(parser, args)
     if args.epsilon * args.alpha0 >= 1.0:
         parser.error("--epsilon: epsilon times alpha0 must stay below 1, or the DSCA step turns negative")
     try:

@@ -239,13 +239,7 @@ class PositionIntake:
             grew = self.rejects - before
             on_message(msg, next(iter(grew)) if grew else None)
         if datagram:
-            left = self._mav.buf_len()
-            if left:
-                self.received += 1
-                self.rejects["truncated_frame"] += 1
-                self.bytes_consumed += left
-                self._mav = adapter.packer(0)
-            self._in_stray_run = False
+            self._drop_partial_frame()
 
     def on_message(self, msg) -> None:
         """Take one parsed pymavlink message (a ``BAD_DATA`` or unknown one included)."""
@@ -268,6 +262,12 @@ class PositionIntake:
 
     def flush(self) -> None:
         """End of stream: count a frame left incomplete, and samples no fix will ever follow."""
+        self._drop_partial_frame()
+        while self._held:
+            self._held.popleft()
+            self.rejects["rss_stale"] += 1
+
+    def _drop_partial_frame(self) -> None:
         left = self._mav.buf_len()
         if left:
             self.received += 1
@@ -275,9 +275,6 @@ class PositionIntake:
             self.bytes_consumed += left
         self._mav = adapter.packer(0)
         self._in_stray_run = False
-        while self._held:
-            self._held.popleft()
-            self.rejects["rss_stale"] += 1
 
     # -- state ----------------------------------------------------------------
 

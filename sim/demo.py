@@ -32,7 +32,8 @@ from typing import Callable
 
 import numpy as np
 
-from onboard.estimate_cli import DEFAULT_ROUNDS, _positive_float, _positive_int
+from onboard.cli_types import positive_float, positive_int
+from onboard.estimate_cli import DEFAULT_ROUNDS, check_round_options
 from onboard.estimation.methods import METHODS
 from onboard.estimation.model import crlb_rmse_m, fisher_information
 from onboard.mavlink.signing import new_key, write_key
@@ -291,19 +292,19 @@ def run_demo(cfg: DemoConfig, workdir: Path, show: Callable[[str], None] = lambd
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="fly the whole cluster on this machine: vehicles, nodes, radio, ground station")
     p.add_argument("--method", choices=list(METHODS), default="def")
-    p.add_argument("--rounds", type=_positive_int, help=f"rounds of dmm, dgn, dsca (default {DEFAULT_ROUNDS})")
-    p.add_argument("--uavs", type=_positive_int, default=ScenarioConfig.n_uavs, help="number of UAVs (5)")
+    p.add_argument("--rounds", type=positive_int, help=f"rounds of dmm, dgn, dsca (default {DEFAULT_ROUNDS})")
+    p.add_argument("--uavs", type=positive_int, default=ScenarioConfig.n_uavs, help="number of UAVs (5)")
     p.add_argument("--seed", type=int, default=1, help="scenario seed, as `sim scenario --seed` (1)")
     p.add_argument("--trajectory", choices=TRAJECTORIES, default=ScenarioConfig.trajectory)
-    p.add_argument("--samples", type=_positive_int, default=ScenarioConfig.samples_per_uav, help="samples per UAV (8)")
-    p.add_argument("--leg", type=_positive_float, default=ScenarioConfig.leg_length_m, help="leg length in m (4000)")
+    p.add_argument("--samples", type=positive_int, default=ScenarioConfig.samples_per_uav, help="samples per UAV (8)")
+    p.add_argument("--leg", type=positive_float, default=ScenarioConfig.leg_length_m, help="leg length in m (4000)")
     p.add_argument("--radio", default="sik57k", help="radio preset of the link emulator (sik57k, mesh250k, ideal)")
     p.add_argument("--quantiser", default="f32", metavar="SPEC", help="link quantisation, as `swarmloc uav` (f32)")
-    p.add_argument("--speed", type=_positive_float, default=20.0, help="vehicle clock speed-up (20)")
-    p.add_argument("--timeout", type=_positive_float, default=120.0, metavar="S", help="give up after S seconds")
-    p.add_argument("--round-timeout", type=_positive_float, default=3.0, metavar="S",
+    p.add_argument("--speed", type=positive_float, default=20.0, help="vehicle clock speed-up (20)")
+    p.add_argument("--timeout", type=positive_float, default=120.0, metavar="S", help="give up after S seconds")
+    p.add_argument("--round-timeout", type=positive_float, default=3.0, metavar="S",
                    help="UAV 1: seconds to collect a round's replies (3)")
-    p.add_argument("--start-timeout", type=_positive_float, default=30.0, metavar="S",
+    p.add_argument("--start-timeout", type=positive_float, default=30.0, metavar="S",
                    help="UAV 1: seconds to wait for every edge to be ready (30)")
     p.add_argument("--link", action="append", default=[], metavar="A-B:KEY=VALUE[,...]",
                    help="settings of one directed radio link, as `sim radio --link`; repeat")
@@ -346,8 +347,7 @@ def _main(args: argparse.Namespace) -> int:
     except ValueError as exc:
         print(f"swarmloc demo: error: {exc}", file=sys.stderr)
         return 2
-    if args.rounds is not None and not METHODS[args.method].iterative and args.rounds != 1:
-        args.parser.error(f"--rounds: {args.method} is a one-round method")
+    check_round_options(args.parser, args)
     cfg = DemoConfig(scenario, args.seed, method=args.method, rounds=args.rounds, radio=args.radio,
                      quantiser=args.quantiser, speed=args.speed, timeout_s=args.timeout,
                      round_timeout_s=args.round_timeout, start_timeout_s=args.start_timeout, links=tuple(args.link),

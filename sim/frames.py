@@ -42,18 +42,11 @@ class TlogReader(FrameSource):
         self.bad_frames = 0
 
     def frames(self) -> Iterator[TimedFrame]:
-        log = adapter.open_tlog(str(self.path))
-        try:
-            while True:
-                msg = log.recv_msg()
-                if msg is None:
-                    return
-                if msg.get_type() == "BAD_DATA":
-                    self.bad_frames += 1
-                    continue
-                yield TimedFrame(float(msg._timestamp), bytes(msg.get_msgbuf()), self.source)
-        finally:
-            log.close()
+        for msg in adapter.tlog_messages(str(self.path)):
+            if msg.get_type() == "BAD_DATA":
+                self.bad_frames += 1
+                continue
+            yield TimedFrame(float(msg._timestamp), bytes(msg.get_msgbuf()), self.source)
 
 
 def write_tlog(path: str | Path, frames: Iterable[TimedFrame]) -> int:

@@ -19,8 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from onboard.measurements import load
-from onboard.estimation.samples import UavSamples
+from tests.cluster_helpers import collected_set, estimate, gap_m, swarmloc
 
 N_UAVS, ROUNDS, SAMPLES = 3, 3, 8
 TAU, P, Q = 2, 32, 32
@@ -47,11 +46,6 @@ SUMMARY_FIELDS = {
 }
 
 
-def swarmloc(*args, timeout=120):
-    return subprocess.run([sys.executable, "-m", "swarmloc.cli", *args], capture_output=True, text=True,
-                          timeout=timeout)
-
-
 def demo(tmp_path, method, *extra):
     rounds = ["--rounds", str(ROUNDS)] if method in ("dmm", "dsca", "dgn") else []
     res = swarmloc("demo", "--json", "--method", method, "--uavs", str(N_UAVS), "--samples", str(SAMPLES),
@@ -59,20 +53,6 @@ def demo(tmp_path, method, *extra):
                    "--workdir", str(tmp_path), *rounds, *extra)
     assert res.returncode == 0, res.stderr
     return json.loads(res.stdout)
-
-
-def collected_set(rep, tmp_path):
-    """The mission with each UAV's samples replaced by what its node collected."""
-    mset = load(tmp_path / "mission.json")
-    uavs = []
-    for u in mset.uavs:
-        got = rep["nodes"][str(u.uav_id)]["samples"]
-        uavs.append(UavSamples(u.uav_id, np.array(got["t_s"]), np.array(got["enu_m"]), np.array(got["rss_dbm"]),
-                               u.gamma, u.rss_var_db2))
-    mset.uavs[:] = uavs
-    path = tmp_path / "collected.json"
-    path.write_text(mset.dumps())
-    return path
 
 
 @pytest.mark.parametrize("method", list(METHOD_PAYLOAD_BITS))
@@ -84,13 +64,9 @@ def test_the_ground_station_gets_what_estimate_computes(tmp_path, method):
         assert rep["nodes"][uid]["samples_planned"] == SAMPLES
         assert len(rep["nodes"][uid]["samples"]["rss_dbm"]) == SAMPLES
 
-    rounds = ["--rounds", str(ROUNDS)] if method in ("dmm", "dsca", "dgn") else []
-    res = swarmloc("estimate", str(collected_set(rep, tmp_path)), "--method", method, "--json", *rounds)
-    assert res.returncode == 0, res.stderr
-    want = json.loads(res.stdout)
+    want = estimate(collected_set(rep, tmp_path), method, ROUNDS if method in ("dmm", "dsca", "dgn") else None)
     assert rep["rounds"] == want["rounds"]
-    gap_m = float(np.max(np.abs(np.array(rep["fused_enu_m"]) - np.array(want["estimate_enu_m"]))))
-    assert gap_m <= QUANTISATION_BOUND_M, gap_m
+    assert gap_m(rep, want) <= QUANTISATION_BOUND_M, gap_m(rep, want)
 
     delivered = rep["radio_summary"]["totals"]["payload_bits_delivered"]
     assert delivered == METHOD_PAYLOAD_BITS[method]
@@ -113,17 +89,11 @@ def test_an_edge_the_radio_never_delivers_leaves_a_partial_fix_of_the_others(tmp
     # fuses UAV 1's and UAV 2's values alone.
     rep = demo(tmp_path, method, "--link", "3-1:loss=1", "--start-timeout", "1", "--round-timeout", "0.5")
     assert rep["final"] and rep["partial"] and rep["contributors"] == [1, 2]
-    mset = load(collected_set(rep, tmp_path))
-    rounds = ["--rounds", str(ROUNDS)] if method == "dmm" else []
     # The same fusion over the two that replied: a set without UAV 3 gives it, except that
     # DMM's step weights N/(2K) come from the mission as planned, with UAV 3 in it.
     if method == "def":
-        mset.uavs[:] = mset.uavs[:2]
-        path = tmp_path / "two.json"
-        path.write_text(mset.dumps())
-        want = json.loads(swarmloc("estimate", str(path), "--method", method, "--json", *rounds).stdout)
-        gap_m = float(np.max(np.abs(np.array(rep["fused_enu_m"]) - np.array(want["estimate_enu_m"]))))
-        assert gap_m <= QUANTISATION_BOUND_M, gap_m
+        want = estimate(collected_set(rep, tmp_path, keep=[1, 2]), method)
+        assert gap_m(rep, want) <= QUANTISATION_BOUND_M, gap_m(rep, want)
     assert rep["nodes"]["1"]["protocol_rejects"] == {}
     assert rep["radio_summary"]["nodes"]["3"]["dropped"] > 0
 

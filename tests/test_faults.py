@@ -7,21 +7,15 @@ behaviour the README defines.
 
 from __future__ import annotations
 
-import json
 import signal
-import subprocess
-import sys
 import time
-from pathlib import Path
 
-import numpy as np
 import pytest
 
-from onboard.estimation.samples import UavSamples
-from onboard.measurements import load
 from onboard.node.journal import read_journal
 from sim.demo import Cluster, DemoConfig
 from sim.scenario import ScenarioConfig
+from tests.cluster_helpers import collected_set, estimate, gap_m
 
 N_UAVS = 3
 QUANTISATION_BOUND_M = 0.01  # as in the end-to-end tests: float32 on every link
@@ -53,27 +47,6 @@ def wait_for(predicate, timeout_s=60.0):
     raise AssertionError("timed out")
 
 
-def estimate_on_collected(rep, workdir, method, rounds=None):
-    mset = load(workdir / "mission.json")
-    uavs = []
-    for u in mset.uavs:
-        got = rep["nodes"][str(u.uav_id)]["samples"]
-        uavs.append(UavSamples(u.uav_id, np.array(got["t_s"]), np.array(got["enu_m"]), np.array(got["rss_dbm"]),
-                               u.gamma, u.rss_var_db2))
-    mset.uavs[:] = uavs
-    path = workdir / "collected.json"
-    path.write_text(mset.dumps())
-    extra = ["--rounds", str(rounds)] if rounds else []
-    res = subprocess.run([sys.executable, "-m", "swarmloc.cli", "estimate", str(path), "--method", method, "--json",
-                          *extra], capture_output=True, text=True, timeout=60)
-    assert res.returncode == 0, res.stderr
-    return json.loads(res.stdout)
-
-
-def gap_m(rep, want):
-    return float(np.max(np.abs(np.array(rep["fused_enu_m"]) - np.array(want["estimate_enu_m"]))))
-
-
 @pytest.mark.parametrize("method, rounds", [("def", None), ("ml", None), ("dgn", 4)])
 def test_thirty_percent_loss_with_jitter_duplicates_and_reordering(tmp_path, method, rounds):
     cfg = config(method, rounds=rounds, radio="mesh250k",
@@ -91,7 +64,7 @@ def test_thirty_percent_loss_with_jitter_duplicates_and_reordering(tmp_path, met
     # Every reply got through in the end: acknowledgements (one-round) and re-broadcasts (rounds).
     assert not rep["partial"] and rep["contributors"] == [1, 2, 3]
     assert rep["radio_summary"]["totals"]["dropped"] > 0 and rep["radio_summary"]["totals"]["duplicated"] > 0
-    assert gap_m(rep, estimate_on_collected(rep, tmp_path, method, rounds)) <= QUANTISATION_BOUND_M
+    assert gap_m(rep, estimate(collected_set(rep, tmp_path), method, rounds)) <= QUANTISATION_BOUND_M
     # Resent and duplicated values are recognised: UAV 1 counts each value once, while the
     # radio carried more.
     once = {"def": (N_UAVS - 1) * (2 * 32 + 3 * 32), "ml": (N_UAVS - 1) * 8 * 4 * 32}
@@ -144,7 +117,7 @@ def test_uav1_restarts_and_resumes_from_its_journal(tmp_path):
     assert before < rounds
     assert fix["round"] == rounds and not fix["partial"]
     # Nothing accepted was lost: the resumed run ends where an uninterrupted one does.
-    assert gap_m(rep, estimate_on_collected(rep, tmp_path, "dmm", rounds)) <= QUANTISATION_BOUND_M
+    assert gap_m(rep, estimate(collected_set(rep, tmp_path), "dmm", rounds)) <= QUANTISATION_BOUND_M
     assert "resumed from" in (tmp_path / "uav1.log").read_text()
 
 

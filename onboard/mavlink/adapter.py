@@ -14,7 +14,7 @@ from __future__ import annotations
 import os
 import sys
 from types import ModuleType
-from typing import Callable
+from typing import Callable, Iterator
 
 from .generated import swarmloc as _dialect
 
@@ -70,6 +70,19 @@ def connect(url: str, source_system: int, source_component: int = 1, **options) 
 def open_tlog(path: str) -> "_mavutil.mavfile":
     """A reader for a ``.tlog``; each message it returns carries its ``_timestamp`` in Unix seconds."""
     return _mavutil.mavlink_connection(str(path), dialect=DIALECT_NAME, robust_parsing=True)
+
+
+def tlog_messages(path: str) -> "Iterator":
+    """Every message of a ``.tlog`` in order, each with its ``_timestamp``; the file is closed at the end."""
+    log = open_tlog(path)
+    try:
+        while True:
+            msg = log.recv_msg()
+            if msg is None:
+                return
+            yield msg
+    finally:
+        log.close()
 
 
 def setup_signing(

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..estimate_cli import DEFAULT_ROUNDS, _checked, _coords, _non_negative_float, _positive_float, _positive_int
+from ..cli_types import coords, non_negative_float, positive_float, positive_int, system_id
+from ..estimate_cli import DEFAULT_ROUNDS, check_round_options
 from ..estimation.methods import METHODS, MethodOptions, make_method
 from ..intake import PositionIntake
 from ..key_cli import add_signing_arguments, signing_from_args
@@ -25,9 +26,6 @@ from .plan import NodePlan
 from .protocol import CentralProtocol, EdgeProtocol, ProtocolTiming
 from .runtime import ClusterSender, FixPublisher, Node, NodeTiming
 
-_system_id = _checked(int, lambda v: 1 <= v <= 255, "a system id 1 to 255")
-
-
 def _quantiser(text: str) -> Quantiser:
     try:
         return Quantiser.parse(text)
@@ -37,32 +35,32 @@ def _quantiser(text: str) -> Quantiser:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("uav", help="run one cluster node (edge or UAV 1) over MAVLink links")
-    p.add_argument("--id", type=_system_id, required=True, help="this UAV's system id")
+    p.add_argument("--id", type=system_id, required=True, help="this UAV's system id")
     p.add_argument("--mission", required=True, help="mission file: a measurement set with the cluster's plan")
     p.add_argument("--autopilot", required=True, metavar="URL", help="the autopilot's stream, e.g. udpin:127.0.0.1:14601")
     p.add_argument("--cluster", required=True, metavar="URL", help="the cluster radio, e.g. udpout:127.0.0.1:15001")
     p.add_argument("--gcs", metavar="URL", help="UAV 1 only: where fused fixes go, e.g. udpout:127.0.0.1:14550")
     p.add_argument("--role", choices=("edge", "central"), help="checked against the mission (UAV 1 is its first UAV)")
     p.add_argument("--method", choices=list(METHODS), required=True)
-    p.add_argument("--rounds", type=_positive_int, help=f"rounds of dmm, dgn, dsca (default {DEFAULT_ROUNDS})")
-    p.add_argument("--init", type=_coords, metavar="X,Y[,Z]", help="start of the iterative methods (default AOI centre)")
-    p.add_argument("--grid-step", type=_positive_float, default=200.0, metavar="D", help="grid step in metres (200)")
+    p.add_argument("--rounds", type=positive_int, help=f"rounds of dmm, dgn, dsca (default {DEFAULT_ROUNDS})")
+    p.add_argument("--init", type=coords, metavar="X,Y[,Z]", help="start of the iterative methods (default AOI centre)")
+    p.add_argument("--grid-step", type=positive_float, default=200.0, metavar="D", help="grid step in metres (200)")
     p.add_argument("--refine", action="store_true", help="polish local grid estimates with Levenberg-Marquardt")
     p.add_argument("--quantiser", type=_quantiser, default=Quantiser(), metavar="SPEC",
                    help="how numbers cross the link: P[/Q], e.g. f32, f16, fixed:20:0.05/f16 (f32)")
-    p.add_argument("--start-timeout", type=_positive_float, default=ProtocolTiming.start_timeout_s, metavar="S",
+    p.add_argument("--start-timeout", type=positive_float, default=ProtocolTiming.start_timeout_s, metavar="S",
                    help="UAV 1: seconds to wait for every edge to be ready")
-    p.add_argument("--round-timeout", type=_positive_float, default=ProtocolTiming.round_timeout_s, metavar="S",
+    p.add_argument("--round-timeout", type=positive_float, default=ProtocolTiming.round_timeout_s, metavar="S",
                    help="UAV 1: seconds to collect the replies of a round")
-    p.add_argument("--resend", type=_positive_float, default=ProtocolTiming.resend_s, metavar="S",
+    p.add_argument("--resend", type=positive_float, default=ProtocolTiming.resend_s, metavar="S",
                    help="UAV 1: seconds between re-broadcasts to edges that have not answered")
-    p.add_argument("--idle-ready", type=_positive_float, default=NodeTiming.idle_ready_s, metavar="S",
+    p.add_argument("--idle-ready", type=positive_float, default=NodeTiming.idle_ready_s, metavar="S",
                    help="seconds of autopilot silence after which the samples so far are all there is")
-    p.add_argument("--hold", type=_non_negative_float, default=NodeTiming.hold_s, metavar="S",
+    p.add_argument("--hold", type=non_negative_float, default=NodeTiming.hold_s, metavar="S",
                    help="UAV 1: seconds to stay up after the final fix, repeating it (10)")
     p.add_argument("--tlog", metavar="FILE", help="journal: every frame taken in (with the reason when rejected) and sent")
     p.add_argument("--resume", action="store_true", help="replay --tlog first: restart where the node left off")
-    p.add_argument("--timeout", type=_positive_float, metavar="S", help="give up (exit 1) after S seconds")
+    p.add_argument("--timeout", type=positive_float, metavar="S", help="give up (exit 1) after S seconds")
     add_signing_arguments(p)
     p.add_argument("--ready-file", metavar="FILE", help="written once the links are open (JSON with the autopilot port)")
     p.add_argument("--report", metavar="FILE", help="written at exit: state, rejects, and UAV 1's fixes (JSON)")
@@ -82,11 +80,7 @@ def _fail(message: str) -> int:
 
 def _main(args: argparse.Namespace) -> int:
     parser: argparse.ArgumentParser = args.parser
-    method_cls = METHODS[args.method]
-    if args.rounds is not None and not method_cls.iterative and args.rounds != 1:
-        parser.error(f"--rounds: {args.method} is a one-round method")
-    if args.init is not None and not method_cls.iterative:
-        parser.error(f"--init: {args.method} has no starting point")
+    check_round_options(parser, args)
     if args.resume and not args.tlog:
         parser.error("--resume: needs --tlog, the journal to resume from")
     try:

@@ -77,28 +77,21 @@ class Entry:
 
 
 def read_journal(path: str | Path, uav_id: int) -> Iterator[Entry]:
-    log = adapter.open_tlog(str(path))
     reason = None
-    try:
-        while True:
-            msg = log.recv_msg()
-            if msg is None:
-                return
-            if msg.get_type() == "BAD_DATA":
+    for msg in adapter.tlog_messages(str(path)):
+        if msg.get_type() == "BAD_DATA":
+            continue
+        sys_id, comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if msg.get_type() == "STATUSTEXT" and sys_id == uav_id and comp == LOG_COMPONENT:
+            text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
+            if text.startswith(_MARK):
+                reason = text[len(_MARK):]
                 continue
-            sys_id, comp = msg.get_srcSystem(), msg.get_srcComponent()
-            if msg.get_type() == "STATUSTEXT" and sys_id == uav_id and comp == LOG_COMPONENT:
-                text = msg.text if isinstance(msg.text, str) else msg.text.decode("ascii", "replace")
-                if text.startswith(_MARK):
-                    reason = text[len(_MARK):]
-                    continue
-            if sys_id == uav_id and comp == NODE_COMPONENT:
-                kind = "sent"
-            elif sys_id == uav_id:
-                kind = "autopilot"
-            else:
-                kind = "cluster"
-            yield Entry(kind, msg, reason)
-            reason = None
-    finally:
-        log.close()
+        if sys_id == uav_id and comp == NODE_COMPONENT:
+            kind = "sent"
+        elif sys_id == uav_id:
+            kind = "autopilot"
+        else:
+            kind = "cluster"
+        yield Entry(kind, msg, reason)
+        reason = None

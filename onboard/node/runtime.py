@@ -256,26 +256,23 @@ class Node:
             self.failed = True
 
     def _journal_autopilot(self, msg, reason: str | None) -> None:
+        self._journal_frame(msg, bytes(msg.get_msgbuf()), reason)
+
+    def _journal_frame(self, msg, frame: bytes, reason: str | None) -> None:
         if msg.get_type() == "BAD_DATA":
-            self.journal.garbage(len(msg.get_msgbuf()), reason or "bad_data")
+            self.journal.garbage(len(frame), reason or "bad_data")
         elif reason is None:
-            self.journal.accepted(msg.get_msgbuf())
+            self.journal.accepted(frame)
         else:
-            self.journal.rejected(msg.get_msgbuf(), reason)
+            self.journal.rejected(frame, reason)
 
     def _on_cluster_bytes(self, data: bytes, now: float) -> None:
         parser = adapter.packer(self.uav_id) if self.cluster.datagrams else self._parser
         for msg in parser.parse_buffer(data) or ():
             frame = bytes(msg.get_msgbuf())
             reason = self._on_cluster(msg, frame, now)
-            if self.journal is None or reason == "own_echo":
-                continue
-            if msg.get_type() == "BAD_DATA":
-                self.journal.garbage(len(frame), reason)
-            elif reason is None:
-                self.journal.accepted(frame)
-            else:
-                self.journal.rejected(frame, reason)
+            if self.journal is not None and reason != "own_echo":
+                self._journal_frame(msg, frame, reason)
         if self.cluster.datagrams and parser.buf_len():
             self.cluster_rejects["truncated_frame"] += 1
             if self.journal is not None:

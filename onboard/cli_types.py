@@ -1,0 +1,42 @@
+"""argparse types shared by every ``swarmloc`` command: checked numbers and coordinates.
+
+Each refuses what the command cannot use with one line naming what was wanted,
+so argparse prints it as the command's error and exits 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+import numpy as np
+
+
+def coords(text: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected X,Y or X,Y,Z in metres, got {text!r}") from None
+    if len(values) not in (2, 3) or not all(np.isfinite(values)):
+        raise argparse.ArgumentTypeError(f"expected X,Y or X,Y,Z in metres, got {text!r}")
+    return values
+
+
+def checked(convert, accept, wanted: str):
+    """An argparse type: ``convert``, then refuse what ``accept`` rejects, naming what was ``wanted``."""
+
+    def parse(text: str):
+        try:
+            value = convert(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {wanted}, got {text!r}") from None
+        if not accept(value):
+            raise argparse.ArgumentTypeError(f"expected {wanted}, got {text!r}")
+        return value
+
+    return parse
+
+
+positive_int = checked(int, lambda v: v >= 1, "a positive integer")
+positive_float = checked(float, lambda v: np.isfinite(v) and v > 0, "a positive number")
+non_negative_float = checked(float, lambda v: np.isfinite(v) and v >= 0, "a number of at least 0")
+system_id = checked(int, lambda v: 1 <= v <= 255, "a system id 1 to 255")
