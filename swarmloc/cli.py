@@ -12,6 +12,7 @@ from groundstation import cli as groundstation_cli
 from onboard import estimate_cli, key_cli, measurements_cli
 from onboard.node import cli as node_cli
 from sim import cli as sim_cli
+from sim.experiments import cli as experiments_cli
 from sim import demo
 
 
@@ -22,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     measurements_cli.register(sub)
     node_cli.register(sub)
     sim_cli.register(sub)
+    experiments_cli.register(sub)
     demo.register(sub)
     groundstation_cli.register(sub)
     key_cli.register(sub)

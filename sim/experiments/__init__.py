@@ -1,0 +1,1 @@
+"""Monte Carlo reproductions of the paper's experiments, the complexity table and ``swarmloc bench``."""
