@@ -42,7 +42,7 @@ from onboard.measurements import MeasurementSet, dump
 from .scenario import TRAJECTORIES, ScenarioConfig, generate
 
 #: How long one process may take to bind its sockets.
-READY_TIMEOUT_S = 20.0
+READY_TIMEOUT_S = 60.0
 #: How long a process may take to exit once asked to.
 STOP_TIMEOUT_S = 5.0
 
