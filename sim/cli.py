@@ -3,27 +3,21 @@
 from __future__ import annotations
 
 import argparse
+import asyncio
 import sys
 
+from onboard.autopilot_client import mavsdk_url, route_mavsdk_log
+from onboard.cli_types import positive_float
 from onboard.mavlink import adapter
 from onboard.measurements import MeasurementSetError, dump, load
 from onboard.tlog_extract import tlogs_in
 
 from . import radio_cli
+from .autopilot_server import MissionRefused, ServerUnavailable, fly_after_upload
 from .frames import Player, TlogReader, merged
 from .recording import record
 from .scenario import TRAJECTORIES, ScenarioConfig, generate
 from .vehicle import SimulatedVehicle
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = 0.0
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}")
-    return value
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -55,7 +49,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("scenario", help="measurement set with flight plans")
     p.add_argument("--uav", type=int, required=True, help="which UAV of the scenario")
     p.add_argument("--to", required=True, metavar="URL", help="where to send, e.g. udpout:127.0.0.1:14550")
-    p.add_argument("--speed", type=_positive, default=1.0, help="clock speed-up (1)")
+    p.add_argument("--speed", type=positive_float, default=1.0, help="clock speed-up (1)")
+    p.add_argument("--mission-server", metavar="URL",
+                   help="first serve this MAVSDK autopilot link, e.g. udpin:127.0.0.1:14540, and fly only "
+                        "once the plan's mission has been uploaded on it")
+    p.add_argument("--ready-file", metavar="FILE",
+                   help="with --mission-server: written (JSON) once the mission server listens")
     p.set_defaults(handler=_vehicle, parser=p)
 
     radio_cli.register(sim_sub)
@@ -64,7 +63,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("folder", metavar="DIR", help="folder with uav<ID>.tlog files")
     p.add_argument("--to", required=True, metavar="URL",
                    help="destination; {id} in it (udpout:127.0.0.1:146{id:02d}) gives each UAV its own")
-    p.add_argument("--speed", type=_positive, default=1.0, help="clock speed-up (1)")
+    p.add_argument("--speed", type=positive_float, default=1.0, help="clock speed-up (1)")
     p.set_defaults(handler=_replay, parser=p)
 
 
@@ -125,18 +124,45 @@ def _sender(url: str, uav_id: int):
 
 
 def _vehicle(args: argparse.Namespace) -> int:
+    if args.ready_file is not None and args.mission_server is None:
+        args.parser.error("--ready-file: only with --mission-server (it says when the mission server listens)")
     try:
         mset = _load_plans("sim vehicle", args.scenario)
         vehicle = SimulatedVehicle(mset, args.uav)
     except (MeasurementSetError, ValueError, StopIteration) as exc:
         return _fail("sim vehicle", str(exc) or f"no UAV {args.uav} in the scenario")
+    server_url = None
+    if args.mission_server is not None:
+        try:
+            server_url = mavsdk_url(args.mission_server)
+        except ValueError as exc:
+            return _fail("sim vehicle", f"--mission-server {exc}")
     conn = _sender(args.to, args.uav)
     try:
-        Player(lambda f: conn.write(f.frame), args.speed).play(vehicle.frames())
+        if server_url is None:
+            Player(lambda f: conn.write(f.frame), args.speed).play(vehicle.frames())
+        else:
+            return _vehicle_after_upload(vehicle, server_url, conn, args)
     except KeyboardInterrupt:
         return 130
     finally:
         conn.close()
+    return 0
+
+
+def _vehicle_after_upload(vehicle: SimulatedVehicle, server_url: str, conn, args: argparse.Namespace) -> int:
+    def log(line: str) -> None:
+        print(f"swarmloc sim vehicle {args.uav}: {line}", file=sys.stderr, flush=True)
+
+    route_mavsdk_log(sys.stderr)
+    try:
+        asyncio.run(fly_after_upload(vehicle, server_url, lambda f: conn.write(f.frame), args.speed,
+                                     args.ready_file, log))
+    except ServerUnavailable as exc:
+        return _fail("sim vehicle", f"--mission-server {exc}")
+    except MissionRefused as exc:
+        print(f"swarmloc sim vehicle: error: {exc}", file=sys.stderr)
+        return 1
     return 0
 
 
