@@ -8,7 +8,8 @@ waiting for the one before to have bound its sockets (its ready file):
 3. one node per UAV (``swarmloc uav``), its cluster link on its emulator port,
    its autopilot link on a port of its own, and UAV 1's fixes to the ground station;
 4. one simulated vehicle per UAV (``swarmloc sim vehicle``), on a clock sped up
-   ``--speed`` times, streaming to its node's autopilot port.
+   ``--speed`` times, streaming to its node's autopilot port once
+   ``swarmloc mission upload`` has put its waypoint plan on it through MAVSDK.
 
 It waits for the ground station to receive the final fix, stops every process,
 and prints a summary: the fused position, its error against the truth, the CRLB,
@@ -118,6 +119,8 @@ class DemoConfig:
     node_args: tuple[str, ...] = ()
     #: Sign every cluster and ground-station frame with a key made for the run.
     signed: bool = True
+    #: Each vehicle waits for its mission, uploaded through MAVSDK, before it flies.
+    upload_missions: bool = True
     json: bool = False
 
 
@@ -234,10 +237,26 @@ class Cluster:
         self.autopilot_ports[uid] = self.procs.wait_ready(f"uav{uid}", self.workdir / f"uav{uid}.ready")["autopilot_port"]
 
     def start_vehicles(self) -> None:
+        """Every vehicle; with ``upload_missions``, each first takes its plan from ``swarmloc mission upload``."""
+        servers = {}
         for uid in self.ids:
-            self.procs.start(f"vehicle{uid}", swarmloc_command(
-                "sim", "vehicle", str(self.mission), "--uav", str(uid),
-                "--to", f"udpout:127.0.0.1:{self.autopilot_ports[uid]}", "--speed", f"{self.cfg.speed:g}"))
+            args = ["sim", "vehicle", str(self.mission), "--uav", str(uid),
+                    "--to", f"udpout:127.0.0.1:{self.autopilot_ports[uid]}", "--speed", f"{self.cfg.speed:g}"]
+            if self.cfg.upload_missions:
+                servers[uid] = free_udp_port()
+                ready = self.workdir / f"vehicle{uid}.ready"
+                ready.unlink(missing_ok=True)
+                args += ["--mission-server", f"udpin:127.0.0.1:{servers[uid]}", "--ready-file", str(ready)]
+            self.procs.start(f"vehicle{uid}", swarmloc_command(*args))
+        for uid, port in servers.items():
+            self.procs.wait_ready(f"vehicle{uid}", self.workdir / f"vehicle{uid}.ready")
+            self.procs.start(f"upload{uid}", swarmloc_command(
+                "mission", "upload", "--mission", str(self.mission), "--uav", str(uid),
+                "--autopilot", f"udpout:127.0.0.1:{port}", "--timeout", "20"))
+        for uid in servers:
+            code = self.procs.children[f"upload{uid}"].wait(60)
+            if code != 0:
+                raise DemoError(f"the mission upload to UAV {uid} failed (exit {code}); see {self.workdir}/upload{uid}.log")
 
     def fixes(self) -> list[dict]:
         if not self.gcs_log.exists():
@@ -310,6 +329,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="settings of one directed radio link, as `sim radio --link`; repeat")
     p.add_argument("--workdir", metavar="DIR", help="keep the mission, logs and reports here (default: a temp folder)")
     p.add_argument("--unsigned", action="store_true", help="run the links without MAVLink 2 signing")
+    p.add_argument("--no-upload", action="store_true",
+                   help="fly the vehicles at once, without uploading their missions through MAVSDK first")
     p.add_argument("--json", action="store_true", help="no live view; print the summary as one JSON object")
     p.set_defaults(handler=_main, parser=p)
 
@@ -351,7 +372,7 @@ def _main(args: argparse.Namespace) -> int:
     cfg = DemoConfig(scenario, args.seed, method=args.method, rounds=args.rounds, radio=args.radio,
                      quantiser=args.quantiser, speed=args.speed, timeout_s=args.timeout,
                      round_timeout_s=args.round_timeout, start_timeout_s=args.start_timeout, links=tuple(args.link),
-                     json=args.json, signed=not args.unsigned)
+                     json=args.json, signed=not args.unsigned, upload_missions=not args.no_upload)
     workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="swarmloc-demo-"))
     workdir.mkdir(parents=True, exist_ok=True)
 

@@ -46,8 +46,11 @@ SUMMARY_FIELDS = {
 }
 
 
-def demo(tmp_path, method, *extra):
+def demo(tmp_path, method, *extra, upload=False):
     rounds = ["--rounds", str(ROUNDS)] if method in ("dmm", "dsca", "dgn") else []
+    # Uploading the missions through MAVSDK costs a few seconds a run; one test does it.
+    if not upload:
+        extra = (*extra, "--no-upload")
     res = swarmloc("demo", "--json", "--method", method, "--uavs", str(N_UAVS), "--samples", str(SAMPLES),
                    "--leg", "1000", "--speed", "50", "--radio", "ideal", "--seed", "4", "--timeout", "60",
                    "--workdir", str(tmp_path), *rounds, *extra)
@@ -98,13 +101,15 @@ def test_an_edge_the_radio_never_delivers_leaves_a_partial_fix_of_the_others(tmp
     assert rep["radio_summary"]["nodes"]["3"]["dropped"] > 0
 
 
-def test_the_demo_flies_the_scenario_that_sim_scenario_writes(tmp_path):
-    rep = demo(tmp_path, "avg")
+def test_the_demo_uploads_and_flies_the_scenario_that_sim_scenario_writes(tmp_path):
+    rep = demo(tmp_path, "avg", upload=True)
     res = swarmloc("sim", "scenario", "--seed", "4", "--uavs", str(N_UAVS), "--samples", str(SAMPLES),
                    "--leg", "1000", "-o", "-")
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "mission.json").read_text() == res.stdout
     assert rep["seed"] == 4 and rep["n_uavs"] == N_UAVS
+    for uid in range(1, N_UAVS + 1):
+        assert "read back and verified" in (tmp_path / f"upload{uid}.log").read_text()
 
 
 def _processes_mentioning(text):

@@ -23,7 +23,7 @@ QUANTISATION_BOUND_M = 0.01  # as in the end-to-end tests: float32 on every link
 
 def config(method, **changes):
     base = dict(scenario=ScenarioConfig(n_uavs=N_UAVS, leg_length_m=1000), seed=4, method=method, radio="ideal",
-                speed=50, timeout_s=60, round_timeout_s=3.0, start_timeout_s=10.0)
+                speed=50, timeout_s=60, round_timeout_s=3.0, start_timeout_s=10.0, upload_missions=False)
     return DemoConfig(**(base | changes))
 
 
