@@ -37,6 +37,8 @@ from .state import GroundState, Snapshot
 from .view import fix_record, node_record, render
 
 #: How long the loop waits for input before it ticks: the view's ages and the timeout move at this pace.
+#: Seconds the ground station stays after the final fix with --exit-on-final.
+FINAL_LINGER_S = 0.5
 POLL_S = 0.1
 #: Redraws per second without new input, so the ages keep counting.
 REFRESH_PER_S = 4.0
@@ -202,12 +204,16 @@ def serve(
 ) -> str:
     """Run until stopped; returns why: ``"final"``, ``"timeout"`` or ``"stopped"``."""
     start_s = station.clock()
+    final_s = None
     while not stopped():
         if conn.select(POLL_S):
             _drain(conn, station)
         station.tick()
         if exit_on_final and station.state.final_received:
-            return "final"
+            final_s = station.clock() if final_s is None else final_s
+            # A moment more, so the nodes' DONE statuses that UAV 1 relays right after its final fix show too.
+            if station.clock() - final_s >= FINAL_LINGER_S:
+                return "final"
         if timeout_s is not None and not station.state.final_received and station.clock() - start_s >= timeout_s:
             return "timeout"
     return "stopped"
