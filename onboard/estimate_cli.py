@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from .cli_types import coords, non_negative_float, positive_float, positive_int
+from .estimation import nuisance
 from .estimation.linkvalues import BitWidths, raw_data_bits
 from .estimation.methods import METHODS, MethodOptions, Run, make_method, run
 from .estimation.model import crlb_rmse_m, fisher_information
@@ -37,17 +38,37 @@ def report(mset: MeasurementSet, result: Run, bits: BitWidths) -> dict[str, Any]
         "payload_bits_per_round": [r.payload_bits(bits) for r in result.rounds],
         "raw_data_bits": raw_data_bits([u.count for u in mset.uavs[1:]], bits),
     }
+    problem = None
+    if mset.unknowns is not None:
+        problem = nuisance.Problem.of(mset.uavs, mset.unknowns, mset.model.d0_m)
+        # Whatever the method, report the values that best fit its fix, so that every method reads alike.
+        out["nuisance"] = nuisance.describe(problem, _best_unknowns(problem, g.lift(result.estimate)))
     if mset.truth_enu_m is not None:
-        fim = sum(
-            fisher_information(mset.truth_enu_m, u.enu_m, u.gamma, u.rss_var_db2, mset.model.d0_m, g.tau)
-            for u in mset.uavs
-        )
-        crlb = crlb_rmse_m(fim)
+        if problem is None:
+            fim = sum(
+                fisher_information(mset.truth_enu_m, u.enu_m, u.gamma, u.rss_var_db2, mset.model.d0_m, g.tau)
+                for u in mset.uavs
+            )
+            crlb = crlb_rmse_m(fim)
+        else:
+            # The bound needs the true gamma; the one that fits best with the emitter at the truth stands in.
+            truth = mset.truth_enu_m
+            crlb = nuisance.crlb_rmse_m(truth, _best_unknowns(problem, truth), problem, g.tau)
         # JSON has no infinity: a singular FIM (the truth not identifiable) is null.
         out["crlb_rmse_m"] = crlb if np.isfinite(crlb) else None
         out["error_m"] = float(np.linalg.norm(g.lift(result.estimate) - mset.truth_enu_m))
         out["truth_enu_m"] = mset.truth_enu_m.tolist()
     return out
+
+
+def _best_unknowns(problem: nuisance.Problem, s3: np.ndarray) -> np.ndarray:
+    return nuisance.profile_free(s3, np.zeros(problem.n), problem, np.ones(problem.n, dtype=bool))
+
+
+def _describe_unknown(entry: dict[str, Any]) -> str:
+    who = ", ".join(map(str, entry["uav_ids"]))
+    unit = " dB" if entry["parameter"] == nuisance.P0 else ""
+    return f"{entry['parameter']} {entry['value']:.2f}{unit} ({entry['scope']}, UAV {who})"
 
 
 def _summary(rep: dict[str, Any]) -> str:
@@ -59,6 +80,8 @@ def _summary(rep: dict[str, Any]) -> str:
     if "error_m" in rep:
         crlb = rep["crlb_rmse_m"]
         lines.append(f"error      {rep['error_m']:.1f} m (CRLB RMSE {'n/a' if crlb is None else f'{crlb:.1f} m'})")
+    for k, entry in enumerate(rep.get("nuisance", [])):
+        lines.append(f"{'estimated' if k == 0 else '':<10} {_describe_unknown(entry)}")
     lines.append(
         f"bits       paper {rep['paper_bits']}, payload {rep['payload_bits']}, "
         f"raw data once {rep['raw_data_bits']} (p = {rep['p_bits']}, q = {rep['q_bits']})"
@@ -119,8 +142,13 @@ def _main(args: argparse.Namespace) -> int:
         parser.error(f"--grid-step: {exc}")
     options = MethodOptions(args.grid_step, args.refine, args.alpha0, args.epsilon)
     bits = BitWidths(args.p_bits, args.q_bits)
+    try:
+        method = make_method(args.method, mset.mission, options)
+    except nuisance.UnsupportedUnknownsError as exc:
+        print(f"swarmloc estimate: error: {exc}", file=sys.stderr)
+        return 2
     result = run(
-        make_method(args.method, mset.mission, options),
+        method,
         mset.uavs,
         rounds=args.rounds or DEFAULT_ROUNDS,
         init=None if args.init is None else np.array(args.init),

@@ -18,7 +18,11 @@ import numpy as np
 
 from .estimation.geometry import Geometry, PathLossModel
 from .estimation.methods import Mission
+from .estimation.nuisance import KNOWN, OWN, SHARED, ModelUnknowns
 from .estimation.samples import UavSamples
+
+#: What ``p0_dbm`` and ``gamma`` say when the value is to be estimated with the target.
+ESTIMATE = "estimate"
 
 
 class MeasurementSetError(ValueError):
@@ -48,16 +52,25 @@ class FlightPlan:
 
 @dataclass(eq=False)
 class MeasurementSet:
+    """What the cluster measured.
+
+    ``unknowns`` is ``None`` when every UAV's ``P0`` is ``model.p0_dbm`` and
+    every ``gamma`` is known (every set without ``"estimate"`` or a per-UAV
+    ``p0_dbm``). Otherwise it says, per UAV, which are estimated; an estimated
+    value is NaN in ``model.p0_dbm`` (the model's) or in ``UavSamples.gamma``.
+    """
+
     geometry: Geometry
     model: PathLossModel
     uavs: list[UavSamples]
     origin: Origin | None = None
     truth_enu_m: np.ndarray | None = None
     plans: dict[int, FlightPlan] = field(default_factory=dict)
+    unknowns: ModelUnknowns | None = None
 
     @property
     def mission(self) -> Mission:
-        return Mission.of(self.geometry, self.model, self.uavs)
+        return Mission.of(self.geometry, self.model, self.uavs, self.unknowns)
 
     @property
     def truth_estimated_m(self) -> np.ndarray | None:
@@ -69,13 +82,27 @@ class MeasurementSet:
         out: dict[str, Any] = {"frame": "enu"}
         if self.origin is not None:
             out["origin"] = {"lat_deg": self.origin.lat_deg, "lon_deg": self.origin.lon_deg, "alt_m": self.origin.alt_m}
-        out["model"] = {"p0_dbm": self.model.p0_dbm, "d0_m": self.model.d0_m}
+        unk = self.unknowns
+        model_p0_estimated = unk is not None and (SHARED in unk.p0_scope or not math.isfinite(self.model.p0_dbm))
+        out["model"] = {"p0_dbm": ESTIMATE if model_p0_estimated else self.model.p0_dbm, "d0_m": self.model.d0_m}
+        if unk is not None and SHARED in unk.gamma_scope:
+            out["model"]["gamma"] = ESTIMATE
         if g.target_alt_m is not None:
             out["target_alt_m"] = g.target_alt_m
         out["aoi"] = {"min_enu_m": list(map(float, g.aoi_min_enu_m)), "max_enu_m": list(map(float, g.aoi_max_enu_m))}
         uavs = []
-        for u in self.uavs:
-            entry: dict[str, Any] = {"id": u.uav_id, "gamma": float(u.gamma), "rss_var_db2": float(u.rss_var_db2)}
+        for i, u in enumerate(self.uavs):
+            entry: dict[str, Any] = {"id": u.uav_id}
+            if unk is None or unk.gamma_scope[i] == KNOWN:
+                entry["gamma"] = float(u.gamma)
+            elif unk.gamma_scope[i] == OWN:
+                entry["gamma"] = ESTIMATE
+            if unk is not None:
+                if unk.p0_scope[i] == OWN:
+                    entry["p0_dbm"] = ESTIMATE
+                elif unk.p0_scope[i] == KNOWN and (model_p0_estimated or unk.p0_dbm[i] != self.model.p0_dbm):
+                    entry["p0_dbm"] = float(unk.p0_dbm[i])
+            entry["rss_var_db2"] = float(u.rss_var_db2)
             plan = self.plans.get(u.uav_id)
             if plan is not None:
                 entry["waypoints_enu_m"] = plan.waypoints_enu_m.tolist()
@@ -112,6 +139,15 @@ def _positive(value: Any, where: str) -> float:
     if x <= 0.0:
         raise MeasurementSetError(where, f"must be positive, got {x:g}")
     return x
+
+
+def _number_or_estimate(value: Any, where: str, positive: bool) -> float | None:
+    """A number (positive if asked), or ``None`` for ``"estimate"``."""
+    if value == ESTIMATE:
+        return None
+    if isinstance(value, str):
+        raise MeasurementSetError(where, f'expected a number or "{ESTIMATE}", got {value!r}')
+    return _positive(value, where) if positive else _number(value, where)
 
 
 def _vector(value: Any, where: str, length: int | tuple[int, ...]) -> np.ndarray:
@@ -154,10 +190,13 @@ def from_json(doc: Any) -> MeasurementSet:
         origin = Origin(lat, lon, _number(o.get("alt_m", 0.0), "origin.alt_m"))
 
     m = _object(_get(doc, "model", ""), "model")
+    model_p0 = _number_or_estimate(_get(m, "p0_dbm", "model"), "model.p0_dbm", positive=False)
     model = PathLossModel(
-        p0_dbm=_number(_get(m, "p0_dbm", "model"), "model.p0_dbm"),
+        p0_dbm=math.nan if model_p0 is None else model_p0,
         d0_m=_positive(m.get("d0_m", 1.0), "model.d0_m"),
     )
+    has_model_gamma = "gamma" in m
+    model_gamma = _number_or_estimate(m["gamma"], "model.gamma", positive=True) if has_model_gamma else None
 
     target_alt_m = _number(doc["target_alt_m"], "target_alt_m") if "target_alt_m" in doc else None
     tau = 2 if target_alt_m is not None else 3
@@ -175,6 +214,7 @@ def from_json(doc: Any) -> MeasurementSet:
     if not isinstance(raw_uavs, list) or not raw_uavs:
         raise MeasurementSetError("uavs", "expected a non-empty list of UAVs")
     uavs, plans, seen = [], {}, set()
+    p0_scopes, gamma_scopes, p0_values = [], [], []
     for i, raw in enumerate(raw_uavs):
         where = f"uavs[{i}]"
         u = _object(raw, where)
@@ -184,14 +224,34 @@ def from_json(doc: Any) -> MeasurementSet:
         if uid in seen:
             raise MeasurementSetError(f"{where}.id", f"duplicate UAV id {uid}")
         seen.add(uid)
-        gamma = _positive(_get(u, "gamma", where), f"{where}.gamma")
+        # Where a value is written decides its scope: an "estimate" in the model is one
+        # unknown shared by the UAVs that inherit it, one in a UAV is that UAV's own.
+        if "gamma" in u:
+            gamma = _number_or_estimate(u["gamma"], f"{where}.gamma", positive=True)
+            gamma_scope = KNOWN if gamma is not None else OWN
+        elif has_model_gamma:
+            gamma = model_gamma
+            gamma_scope = KNOWN if gamma is not None else SHARED
+        else:
+            raise MeasurementSetError(f"{where}.gamma", "missing (and the model gives no gamma)")
+        if "p0_dbm" in u:
+            p0 = _number_or_estimate(u["p0_dbm"], f"{where}.p0_dbm", positive=False)
+            p0_scope = KNOWN if p0 is not None else OWN
+        else:
+            p0 = model_p0
+            p0_scope = KNOWN if p0 is not None else SHARED
+        p0_scopes.append(p0_scope)
+        gamma_scopes.append(gamma_scope)
+        p0_values.append(math.nan if p0 is None else p0)
         var = _positive(_get(u, "rss_var_db2", where), f"{where}.rss_var_db2")
         samples = _get(u, "samples", where)
         if not isinstance(samples, list):
             raise MeasurementSetError(f"{where}.samples", f"expected a list, got {type(samples).__name__}")
-        if len(samples) < tau + 1:
+        estimated = int(p0_scope != KNOWN) + int(gamma_scope != KNOWN)
+        if len(samples) < tau + 1 + estimated:
+            what = f"{tau} coordinates" + (f" and {estimated} model parameter(s)" if estimated else "")
             raise MeasurementSetError(
-                f"{where}.samples", f"need at least {tau + 1} samples to estimate {tau} coordinates, got {len(samples)}"
+                f"{where}.samples", f"need at least {tau + 1 + estimated} samples to estimate {what}, got {len(samples)}"
             )
         t, pos, rss = [], [], []
         for j, raw_s in enumerate(samples):
@@ -200,7 +260,7 @@ def from_json(doc: Any) -> MeasurementSet:
             t.append(_number(_get(s, "t_s", sw), f"{sw}.t_s"))
             pos.append(_vector(_get(s, "enu_m", sw), f"{sw}.enu_m", 3))
             rss.append(_number(_get(s, "rss_dbm", sw), f"{sw}.rss_dbm"))
-        uavs.append(UavSamples(uid, np.array(t), np.array(pos), np.array(rss), gamma, var))
+        uavs.append(UavSamples(uid, np.array(t), np.array(pos), np.array(rss), math.nan if gamma is None else gamma, var))
         if "waypoints_enu_m" in u:
             wps = u["waypoints_enu_m"]
             if not isinstance(wps, list) or len(wps) < 2:
@@ -213,7 +273,11 @@ def from_json(doc: Any) -> MeasurementSet:
     if "truth" in doc:
         tr = _object(doc["truth"], "truth")
         truth = _vector(_get(tr, "target_enu_m", "truth"), "truth.target_enu_m", 3)
-    return MeasurementSet(geometry, model, uavs, origin, truth, plans)
+    unknowns = None
+    plain = all(s == KNOWN for s in p0_scopes + gamma_scopes) and all(p == model.p0_dbm for p in p0_values)
+    if not plain:
+        unknowns = ModelUnknowns(tuple(p0_scopes), tuple(gamma_scopes), tuple(p0_values))
+    return MeasurementSet(geometry, model, uavs, origin, truth, plans, unknowns)
 
 
 def loads(text: str) -> MeasurementSet:

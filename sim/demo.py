@@ -35,7 +35,7 @@ import numpy as np
 
 from onboard.cli_types import positive_float, positive_int
 from onboard.estimate_cli import DEFAULT_ROUNDS, check_round_options
-from onboard.estimation.methods import METHODS
+from onboard.node.protocol import CLUSTER_METHODS
 from onboard.estimation.model import crlb_rmse_m, fisher_information
 from onboard.mavlink.signing import new_key, write_key
 from onboard.measurements import MeasurementSet, dump
@@ -310,7 +310,7 @@ def run_demo(cfg: DemoConfig, workdir: Path, show: Callable[[str], None] = lambd
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="fly the whole cluster on this machine: vehicles, nodes, radio, ground station")
-    p.add_argument("--method", choices=list(METHODS), default="def")
+    p.add_argument("--method", choices=list(CLUSTER_METHODS), default="def")
     p.add_argument("--rounds", type=positive_int, help=f"rounds of dmm, dgn, dsca (default {DEFAULT_ROUNDS})")
     p.add_argument("--uavs", type=positive_int, default=ScenarioConfig.n_uavs, help="number of UAVs (5)")
     p.add_argument("--seed", type=int, default=1, help="scenario seed, as `sim scenario --seed` (1)")

@@ -9,7 +9,9 @@ import argparse
 import sys
 
 from groundstation import cli as groundstation_cli
-from onboard import estimate_cli, key_cli, measurements_cli, mission_cli
+from onboard import estimate_cli, measurements_cli, mission_cli
+from onboard import key_cli
+from onboard import import_cli
 from onboard.node import cli as node_cli
 from sim import cli as sim_cli
 from sim.experiments import cli as experiments_cli
@@ -21,6 +23,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     estimate_cli.register(sub)
     measurements_cli.register(sub)
+    import_cli.register(sub)
     mission_cli.register(sub)
     node_cli.register(sub)
     sim_cli.register(sub)

@@ -34,6 +34,7 @@ METHOD_PAYLOAD_BITS = {
     "dsca": (N_UAVS - 1) * 2 * TAU * P * ROUNDS,
     "dgn": (N_UAVS - 1) * (TAU * P + (TAU + TAU * (TAU + 1) // 2) * P) * ROUNDS,
     "def": (N_UAVS - 1) * (TAU * P + TAU * (TAU + 1) // 2 * Q),
+    "def-gate": (N_UAVS - 1) * (TAU * P + TAU * (TAU + 1) // 2 * Q),
     "dem": (N_UAVS - 1) * (TAU * P + Q),
     "avg": (N_UAVS - 1) * TAU * P,
     "ml": (N_UAVS - 1) * SAMPLES * (3 + 1) * P,

@@ -35,17 +35,16 @@ from typing import Sequence
 
 import numpy as np
 
-from . import dsca
+from . import dsca, gate
 from .batch import SampleBatch, fims_at, sample_ranges_m
 from .batch_grid import CoarseToFine, GridFixes, grid_search_batch
 from .batch_refine import refine_batch
-from .fusion import RIDGE
 from .geometry import Geometry, PathLossModel
 from .methods import MethodOptions
 from .model import mean_rss_dbm, rss_jacobian, trace_of_inverse
 
-METHOD_NAMES = ("ml", "dmm", "dgn", "dsca", "def", "dem", "avg")
-ITERATIVE = ("dmm", "dgn", "dsca")
+METHOD_NAMES = ("ml", "dmm", "dgn", "dsca", "def", "dem", "avg", "def-gate", "hybrid")
+ITERATIVE = ("dmm", "dgn", "dsca", "hybrid")
 
 # lstsq's cut-off in dgn.fuse: singular values below this times the largest count as zero.
 _DGN_RCOND = 1e-12
@@ -150,20 +149,12 @@ def fuse_dem(estimates: np.ndarray, weights: np.ndarray, geometry: Geometry) -> 
 
 def def_ridge(fims: np.ndarray, tau: int) -> np.ndarray:
     """The ridge DEF adds to :math:`\\sum_i F_i`, per trial."""
-    return RIDGE * np.trace(fims.sum(axis=1), axis1=-2, axis2=-1) / tau
+    return gate.def_ridge(fims, tau)
 
 
-def fuse_def(estimates: np.ndarray, fims: np.ndarray, geometry: Geometry) -> np.ndarray:
-    tau = geometry.tau
-    ridge = def_ridge(fims, tau)
-    usable = np.isfinite(ridge) & (ridge > 0.0)
-    safe_ridge = np.where(usable, ridge, 1.0)
-    eye = np.eye(tau)
-    lhs = np.where(usable[:, None, None], fims.sum(axis=1), 0.0) + safe_ridge[:, None, None] * eye
-    rhs = np.einsum("tnab,tnb->ta", np.where(usable[:, None, None, None], fims, 0.0), estimates)
-    rhs = rhs + safe_ridge[:, None] * estimates.mean(axis=1)
-    fused = np.linalg.solve(lhs, rhs[..., None])[..., 0]
-    return np.where(usable[:, None], geometry.clip(fused), fuse_average(estimates, geometry))
+def fuse_def(estimates: np.ndarray, fims: np.ndarray, geometry: Geometry, kept: np.ndarray | None = None) -> np.ndarray:
+    """DEF per trial; with ``kept`` (``(T, N)`` bool) over the kept UAVs alone, as if the others had not replied."""
+    return gate.fuse_def(estimates, fims, geometry, kept)
 
 
 def def_weight_matrices(fims: np.ndarray, tau: int) -> np.ndarray:
@@ -233,6 +224,8 @@ class BatchRun:
     estimates_m: dict[str, np.ndarray] = field(default_factory=dict)
     local_m: np.ndarray | None = None
     local_fims: np.ndarray | None = None
+    #: ``(T, N)``: which local estimates the DEF gate kept (with ``def-gate`` or ``hybrid``).
+    gate_kept: np.ndarray | None = None
 
 
 class BatchEstimator:
@@ -286,17 +279,23 @@ class BatchEstimator:
         fixes = grid_search_batch(batch, g, model, opts.grid_step_m, self.c2f)
         if "ml" in needs_grid:
             out.estimates_m["ml"] = centralized(batch, g, model, opts, self.c2f, fixes)[None]
-        if any(m in needs_grid for m in ("def", "dem", "avg")):
+        if any(m in needs_grid for m in ("def", "dem", "avg", "def-gate", "hybrid")):
             local = local_estimates(batch, g, model, opts, self.c2f, fixes)
             fims = fims_at(local, batch, g, model)
             out.local_m, out.local_fims = local, fims
+            gated = gate.gated_def(local, fims, g, opts.gate_alpha) if {"def-gate", "hybrid"} & set(methods) else None
+            out.gate_kept = None if gated is None else gated.kept
             fusions = {
                 "def": lambda: fuse_def(local, fims, g),
                 "dem": lambda: fuse_dem(local, dem_weights(fims), g),
                 "avg": lambda: fuse_average(local, g),
+                "def-gate": lambda: gated.fused_m,
             }
             for name in needs_grid:
                 if name in fusions:
                     out.estimates_m[name] = fusions[name]()[None]
+            if "hybrid" in needs_grid:
+                # The gated DEF fix is round 1; each later round is one DGN step from it.
+                out.estimates_m["hybrid"] = dgn_history(batch, g, model, gated.fused_m, rounds - 1)
         out.estimates_m = {m: out.estimates_m[m] for m in methods}
         return out

@@ -16,12 +16,19 @@ has DEM weight 0. DEF adds a ridge of :math:`10^{-9}` of the mean eigenvalue of
 UAV informs falls back to the average instead of to a division by zero. When
 every weight is zero DEM is the average too. Fused values are projected onto the
 AOI.
+
+With unknown model parameters each UAV estimates its own unknowns with its
+target (a shared unknown as a copy of its own: one round leaves no way to pool
+it), on its cost with them profiled out (:mod:`.nuisance`), and its FIM is the
+Schur complement that removes them, :math:`F_{ss} - F_{s\theta}F_{\theta\theta}^{-1}F_{\theta s}`.
+The fusions are unchanged.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from . import nuisance
 from .geometry import Geometry, PathLossModel
 from .model import fisher_information, trace_of_inverse
 from .samples import SampleBlock, UavSamples
@@ -42,6 +49,29 @@ def local_estimate(
 def local_fim(s_hat: np.ndarray, uav: UavSamples, geometry: Geometry, model: PathLossModel) -> np.ndarray:
     """:math:`F_i(\\hat s_i)`."""
     return fisher_information(geometry.lift(s_hat), uav.enu_m, uav.gamma, uav.rss_var_db2, model.d0_m, geometry.tau)
+
+
+def local_fit(
+    uav: UavSamples,
+    unknowns: nuisance.ModelUnknowns,
+    geometry: Geometry,
+    model: PathLossModel,
+    grid_step_m: float,
+    refined: bool = False,
+) -> nuisance.Fit:
+    """A UAV's own estimate with its unknowns (``unknowns`` describes this UAV alone, nothing shared)."""
+    problem = nuisance.Problem.of([uav], unknowns, model.d0_m)
+    return nuisance.fit(geometry, problem, grid_step_m, refined=refined)
+
+
+def local_fim_with_unknowns(
+    s_hat: np.ndarray, uav: UavSamples, unknowns: nuisance.ModelUnknowns, geometry: Geometry, model: PathLossModel
+) -> np.ndarray:
+    """The information about the target at :math:`\\hat s_i`, the UAV's unknowns at their best there removed."""
+    problem = nuisance.Problem.of([uav], unknowns, model.d0_m)
+    s3 = geometry.lift(s_hat)
+    theta = nuisance.profile_free(s3, np.zeros(problem.n), problem, np.ones(problem.n, dtype=bool))
+    return nuisance.target_fim(s3, theta, problem, geometry.tau)
 
 
 def dem_weight(fim: np.ndarray) -> float:

@@ -53,6 +53,12 @@ def mean_rss_dbm(s_enu_m, positions_enu_m, p0_dbm, gamma, d0_m) -> np.ndarray:
     return p0_dbm - 10.0 * np.asarray(gamma, dtype=float) * np.log10(d / d0_m)
 
 
+def path_loss_db(s_enu_m, positions_enu_m, d0_m) -> np.ndarray:
+    """:math:`L = 10 \\log_{10}(\\bar d / d_0)`, shape ``(..., M)``: the mean power is ``P0 - gamma * L``."""
+    d = np.maximum(distances_m(s_enu_m, positions_enu_m), d0_m)
+    return 10.0 * np.log10(d / d0_m)
+
+
 def ranges_m(rss_dbm, p0_dbm, gamma, d0_m) -> np.ndarray:
     """The range each power implies once the model is inverted (the paper's d-tilde)."""
     exponent = (p0_dbm - np.asarray(rss_dbm, dtype=float)) / (10.0 * np.asarray(gamma, dtype=float))

@@ -144,6 +144,7 @@ METHODS: dict[str, int] = {
     "def": _d.SWARMLOC_METHOD_DEF,
     "dem": _d.SWARMLOC_METHOD_DEM,
     "avg": _d.SWARMLOC_METHOD_AVG,
+    "def-gate": _d.SWARMLOC_METHOD_DEF_GATE,
 }
 _METHOD_NAMES = {v: k for k, v in METHODS.items()}
 

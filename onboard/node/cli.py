@@ -14,7 +14,7 @@ import numpy as np
 
 from ..cli_types import coords, non_negative_float, positive_float, positive_int, system_id
 from ..estimate_cli import DEFAULT_ROUNDS, check_round_options
-from ..estimation.methods import METHODS, MethodOptions, make_method
+from ..estimation.methods import MethodOptions, make_method
 from ..intake import PositionIntake
 from ..key_cli import add_signing_arguments, signing_from_args
 from ..mavlink.codec import Codec, Quantiser
@@ -23,7 +23,7 @@ from ..measurements import MeasurementSetError
 from .journal import NODE_COMPONENT, Journal, read_journal
 from .links import MavlinkLink
 from .plan import NodePlan
-from .protocol import CentralProtocol, EdgeProtocol, ProtocolTiming
+from .protocol import CLUSTER_METHODS, CentralProtocol, EdgeProtocol, ProtocolTiming
 from .runtime import ClusterSender, FixPublisher, Node, NodeTiming
 
 def _quantiser(text: str) -> Quantiser:
@@ -41,7 +41,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cluster", required=True, metavar="URL", help="the cluster radio, e.g. udpout:127.0.0.1:15001")
     p.add_argument("--gcs", metavar="URL", help="UAV 1 only: where fused fixes go, e.g. udpout:127.0.0.1:14550")
     p.add_argument("--role", choices=("edge", "central"), help="checked against the mission (UAV 1 is its first UAV)")
-    p.add_argument("--method", choices=list(METHODS), required=True)
+    p.add_argument("--method", choices=list(CLUSTER_METHODS), required=True)
     p.add_argument("--rounds", type=positive_int, help=f"rounds of dmm, dgn, dsca (default {DEFAULT_ROUNDS})")
     p.add_argument("--init", type=coords, metavar="X,Y[,Z]", help="start of the iterative methods (default AOI centre)")
     p.add_argument("--grid-step", type=positive_float, default=200.0, metavar="D", help="grid step in metres (200)")
@@ -111,7 +111,11 @@ def _main(args: argparse.Namespace) -> int:
         timing = ProtocolTiming(args.start_timeout, args.round_timeout, args.resend)
     except ValueError as exc:
         return _fail(str(exc))
-    method = make_method(args.method, mission, MethodOptions(grid_step_m=args.grid_step, refine=args.refine))
+    try:
+        method = make_method(args.method, mission, MethodOptions(grid_step_m=args.grid_step, refine=args.refine))
+    except ValueError as exc:
+        # A method that cannot carry the mission's unknown power or exponent says so.
+        return _fail(str(exc))
 
     try:
         autopilot = MavlinkLink(args.autopilot, args.id)

@@ -60,10 +60,16 @@ _REPLY_TYPE = {
     "dsca": "DscaUpdate",
     "dgn": "DgnTerms",
     "def": "DefEstimate",
+    "def-gate": "DefEstimate",
     "dem": "DemEstimate",
     "avg": "LocalEstimate",
     "ml": "RawSamplesChunk",
 }
+
+#: The methods the cluster runtime carries: every method but the hybrid, whose first
+#: round is unprompted and whose later rounds are not (it runs in one process and in
+#: the experiments).
+CLUSTER_METHODS = tuple(_REPLY_TYPE)
 
 #: The message that carries each value UAV 1 acknowledges.
 ACKED_MESSAGE = {

@@ -8,6 +8,8 @@ give every trial and every round.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 from onboard.estimation.geometry import Geometry, PathLossModel
 from onboard.estimation.linkvalues import BitWidths
 from onboard.estimation.methods import Mission, MethodOptions, make_method, run
@@ -16,16 +18,31 @@ from onboard.estimation.samples import UavSamples
 from .trials import draw_trials
 
 
+@dataclass(frozen=True)
+class RoundBits:
+    """``(paper_bits, payload_bits)`` of a method's first round and of each round after it.
+
+    They differ for the hybrid, whose first round is DEF's and the rest DGN's.
+    """
+
+    first: tuple[int, int]
+    later: tuple[int, int]
+
+    def upto(self, k: int) -> tuple[int, int]:
+        """Bits spent by the end of round ``k``."""
+        return tuple(f + (k - 1) * x for f, x in zip(self.first, self.later))
+
+
 def bits_per_round(
     name: str, uavs: list[UavSamples], geometry: Geometry, model: PathLossModel, options: MethodOptions, bits: BitWidths
-) -> tuple[int, int]:
-    """``(paper_bits, payload_bits)`` of one round of method ``name``."""
-    result = run(make_method(name, Mission.of(geometry, model, uavs), options), uavs, rounds=1)
-    first = result.rounds[0]
-    return first.paper_bits(bits), first.payload_bits(bits)
+) -> RoundBits:
+    """The bits of method ``name``'s rounds, from two rounds played (one for a one-round method)."""
+    result = run(make_method(name, Mission.of(geometry, model, uavs), options), uavs, rounds=2)
+    counts = [(r.paper_bits(bits), r.payload_bits(bits)) for r in result.rounds]
+    return RoundBits(counts[0], counts[-1])
 
 
-def study_bits(study, bits: BitWidths) -> dict[int, dict[str, tuple[int, int]]]:
+def study_bits(study, bits: BitWidths) -> dict[int, dict[str, RoundBits]]:
     """Per UAV count of ``study``, per method, the bits of one round, from the study's first trial."""
     cfg = study.scenario
     first = draw_trials(cfg, study.seed, 0, 1)

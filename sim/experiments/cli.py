@@ -16,7 +16,7 @@ from onboard.cli_types import checked, coords, positive_float, positive_int
 from onboard.estimation.methods import MethodOptions
 from sim.scenario import TRAJECTORIES, ScenarioConfig
 
-from . import bench, bits, complexity, dominance, rounds, uavs
+from . import bench, bits, complexity, dominance, gate, rounds, uavs
 from .runner import Study, default_workers, title
 
 PAPER_UAV_COUNTS = (2, 3, 4, 5, 6, 7, 8, 9, 10)
@@ -24,6 +24,7 @@ PAPER_UAV_COUNTS = (2, 3, 4, 5, 6, 7, 8, 9, 10)
 
 _int = checked(int, lambda v: True, "an integer")
 _finite_float = checked(float, lambda v: np.isfinite(v), "a finite number")
+_probability = checked(float, lambda v: 0.0 < v < 1.0, "a probability between 0 and 1")
 
 
 def _int_list(text: str) -> tuple[int, ...]:
@@ -120,6 +121,13 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a local estimate farther than this from the truth is bad (1000)")
     p.set_defaults(handler=_experiment, run=dominance.run, parser=p, rounds=1)
 
+    p = exp_sub.add_parser("gate", help="how often DEF's consistency gate fires, straight legs against turns")
+    _scenario_options(p, uav_list=False)
+    _run_options(p, 1000)
+    p.add_argument("--rounds", type=positive_int, default=3, help="rounds of the hybrid (3)")
+    p.add_argument("--alpha", type=_probability, default=0.01, help="the gate's false-alarm rate (0.01)")
+    p.set_defaults(handler=_experiment, run=gate.run, parser=p)
+
     p = exp_sub.add_parser("complexity", help="time per fix and model evaluations per role, next to Table I")
     _scenario_options(p, uav_list=False)
     p.add_argument("--trials", type=positive_int, default=20, help="fixes timed per method (20)")
@@ -169,7 +177,7 @@ def _study(args: argparse.Namespace, methods=None) -> Study:
         uav_counts=counts,
         rounds=args.rounds,
         init_m=args.init,
-        options=MethodOptions(grid_step_m=args.grid_step, refine=args.refine),
+        options=MethodOptions(grid_step_m=args.grid_step, refine=args.refine, gate_alpha=getattr(args, "alpha", 0.01)),
         c2f=CoarseToFine() if args.search == "c2f" else None,
         diagnostics=args.run is dominance.run,
         **extra,
@@ -216,7 +224,9 @@ def _experiment(args: argparse.Namespace) -> int:
         return 2
     workers = args.workers or default_workers()
     start = time.perf_counter()
-    with _progress_bar(not args.quiet, study.trials, f"{args.experiment}: trials") as progress:
+    # The gate experiment runs the study once per trajectory kind.
+    total = study.trials * (len(gate.KINDS) if args.run is gate.run else 1)
+    with _progress_bar(not args.quiet, total, f"{args.experiment}: trials") as progress:
         kwargs = {"bad_m": args.bad} if args.run is dominance.run else {}
         try:
             args.run(study, out, bit_widths, workers, progress, **kwargs)

@@ -25,7 +25,7 @@ import numpy as np
 from onboard.estimation import model as model_module
 from onboard.estimation import ranging as ranging_module
 from onboard.estimation.geometry import PathLossModel
-from onboard.estimation.linkvalues import BitWidths, PositionBroadcast
+from onboard.estimation.linkvalues import BitWidths
 from onboard.estimation.methods import METHODS, Mission, MethodOptions, make_method
 from sim.scenario import ScenarioConfig
 
@@ -99,7 +99,7 @@ def _play(method, uavs, rounds: int, tally: _Tally, measure: Callable[[], float]
     central, edges = uavs[0], uavs[1:]
     count_only = BitWidths(1, 1)
     for k in range(rounds if method.iterative else 1):
-        broadcast = PositionBroadcast(k, s) if method.iterative else None
+        broadcast = method.broadcast(k, s) if method.iterative else None
         replies = []
         for u in edges:
             t0 = measure()

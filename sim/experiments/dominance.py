@@ -136,7 +136,7 @@ def write_uavs_csv(point, path: Path) -> None:
 def run(study: Study, out_dir: Path, bits: BitWidths, workers: int = 1, progress=None, bad_m: float = 1000.0) -> dict:
     point = run_study(study, workers, progress)[0]
     per_round = study_bits(study, bits)[point.n_uavs]
-    result = [stats.row(NAME, m, point.n_uavs, 1, point.errors_m[m][-1], *per_round[m]) for m in study.methods]
+    result = [stats.row(NAME, m, point.n_uavs, 1, point.errors_m[m][-1], *per_round[m].upto(1)) for m in study.methods]
     result.append(stats.crlb_row(NAME, point.n_uavs, None, point.crlb_m2))
     stats.write_csv(out_dir / f"{NAME}.csv", result)
     write_uavs_csv(point, out_dir / f"{NAME}_uavs.csv")

@@ -139,3 +139,22 @@ def complexity(rows: Sequence[dict], path: Path, title: str) -> None:
     ax.grid(True, axis="y", which="both", alpha=0.3)
     ax.legend(fontsize=8)
     _save(fig, path)
+
+
+def gate(rows: Sequence[dict], firing: Sequence[dict], path: Path, title: str) -> None:
+    """RMSE of each method per trajectory kind, with how often the gate fired."""
+    fig = _figure()
+    ax = fig.add_subplot()
+    kinds = [f["trajectory"] for f in firing]
+    methods = [m for m in dict.fromkeys(r["method"] for r in rows)]
+    width = 0.8 / len(methods)
+    for j, m in enumerate(methods):
+        values = [next(float(r["rmse_m"]) for r in rows if r["method"] == m and r["experiment"].endswith(":" + k))
+                  for k in kinds]
+        ax.bar([i + j * width for i in range(len(kinds))], values, width, label=m)
+    ax.set_xticks([i + 0.4 - width / 2 for i in range(len(kinds))],
+                  [f"{f['trajectory']}\ngate fired in {100 * f['fired_trial_share']:.1f} % of trials" for f in firing])
+    ax.set_yscale("log")
+    ax.set_ylabel("RMSE (m)")
+    _finish(fig, ax, title)
+    _save(fig, path)

@@ -15,24 +15,23 @@ from onboard.estimation.batch_methods import ITERATIVE
 from onboard.estimation.linkvalues import BitWidths
 
 from . import plots, stats
-from .accounting import study_bits
+from .accounting import RoundBits, study_bits
 from .runner import Point, Study, run_study, settings, title
 
 NAME = "rounds"
 
 
-def rows(experiment: str, study: Study, point: Point, per_round: dict[str, tuple[int, int]]) -> list[dict]:
+def rows(experiment: str, study: Study, point: Point, per_round: dict[str, RoundBits]) -> list[dict]:
     """Every method at every round it has, then the CRLB; bits are cumulative up to that round."""
     out = []
     n = point.n_uavs
     for m in study.methods:
         errors = point.errors_m[m]
-        paper, payload = per_round[m]
         if m in ITERATIVE:
             for k in range(1, errors.shape[0] + 1):
-                out.append(stats.row(experiment, m, n, k, errors[k - 1], k * paper, k * payload))
+                out.append(stats.row(experiment, m, n, k, errors[k - 1], *per_round[m].upto(k)))
         else:
-            out.append(stats.row(experiment, m, n, 1, errors[0], paper, payload))
+            out.append(stats.row(experiment, m, n, 1, errors[0], *per_round[m].upto(1)))
     out.append(stats.crlb_row(experiment, n, None, point.crlb_m2))
     return out
 

@@ -131,6 +131,8 @@ def evaluate_chunk(study: Study, start: int, stop: int) -> list[Point]:
         point.crlb_m2 = trace_of_inverse(fims_at(truth_m, trials.batch, geometry, model).sum(axis=1))
         if study.diagnostics and run.local_m is not None:
             point.diagnostics = _diagnostics(trials, run, truth_m, geometry, model)
+        if run.gate_kept is not None:
+            point.diagnostics["gate_kept"] = run.gate_kept
         points.append(point)
     return points
 

@@ -28,8 +28,7 @@ def run(study: Study, out_dir: Path, bits: BitWidths, workers: int = 1, progress
         n = point.n_uavs
         for m in study.methods:
             k = study.rounds if m in ITERATIVE else 1
-            paper, payload = per_round[n][m]
-            result.append(stats.row(NAME, m, n, k, point.errors_m[m][-1], k * paper, k * payload))
+            result.append(stats.row(NAME, m, n, k, point.errors_m[m][-1], *per_round[n][m].upto(k)))
         result.append(stats.crlb_row(NAME, n, None, point.crlb_m2))
     stats.write_csv(out_dir / f"{NAME}.csv", result)
     write_settings(study, out_dir / f"{NAME}.json", bits)

@@ -257,9 +257,8 @@ def test_rss_band_is_generous_and_configurable():
 
 
 def test_real_flight_rss_fits_the_default_band():
-    path = Path(__file__).resolve().parents[3] / "shared" / "data" / "aerpaw-afar-2023-12-13-flight-T0.csv"
-    if not path.exists():
-        pytest.skip(f"{path} is not on this machine")
+    name = "aerpaw-afar-2023-12-13-flight-T0"
+    path = Path(__file__).resolve().parents[1] / "data" / name / f"{name}.csv"
     rss = np.loadtxt(path, delimiter=",", comments="#", skiprows=2, usecols=4)
     limits = IntakeLimits()
     assert rss.size > 1000 and np.all((limits.min_rss_dbm <= rss) & (rss <= limits.max_rss_dbm))

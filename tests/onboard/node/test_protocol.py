@@ -9,7 +9,7 @@ from onboard.estimation.linkvalues import PositionBroadcast
 from onboard.estimation.methods import METHODS, MethodOptions, make_method, run
 from onboard.mavlink import adapter
 from onboard.mavlink.codec import Ack, Codec, NodeStatus, Quantiser
-from onboard.node.protocol import CentralProtocol, EdgeProtocol, ProtocolTiming, check_value
+from onboard.node.protocol import CLUSTER_METHODS, CentralProtocol, EdgeProtocol, ProtocolTiming, check_value
 from sim.scenario import ScenarioConfig, generate
 
 ROUNDS = 4
@@ -82,7 +82,7 @@ def mset():
     return generate(ScenarioConfig(n_uavs=4), seed=5)
 
 
-@pytest.mark.parametrize("name", list(METHODS))
+@pytest.mark.parametrize("name", CLUSTER_METHODS)
 def test_every_method_over_the_codec_matches_the_in_process_run(mset, name):
     central, fixes, bus = play(mset, name)
     want = run(make_method(name, mset.mission, MethodOptions()), mset.uavs, rounds=ROUNDS)

@@ -31,11 +31,11 @@ def test_rounds_writes_every_round_of_every_iterative_method(tmp_path):
     out = _run(tmp_path, "rounds", "--rounds", "3")
     rows = _rows(out / "rounds.csv")
     got = {(r["method"], r["rounds"]) for r in rows}
-    for m in ("dmm", "dgn", "dsca"):
+    for m in ("dmm", "dgn", "dsca", "hybrid"):
         assert {(m, str(k)) for k in (1, 2, 3)} <= got
-    for m in ("ml", "def", "dem", "avg"):
+    for m in ("ml", "def", "dem", "avg", "def-gate"):
         assert (m, "1") in got
-    assert ("crlb", "") in got and len(rows) == 3 * 3 + 4 + 1
+    assert ("crlb", "") in got and len(rows) == 4 * 3 + 5 + 1
     for r in rows:
         assert int(r["trials"]) == 6 and float(r["rmse_m"]) > 0
         assert float(r["rmse_ci95_low_m"]) <= float(r["rmse_m"]) <= float(r["rmse_ci95_high_m"])
@@ -45,6 +45,10 @@ def test_rounds_writes_every_round_of_every_iterative_method(tmp_path):
     assert dmm == {k: k * 2 * 4 * 2 * 32 for k in (1, 2, 3)}
     ml = next(r for r in rows if r["method"] == "ml")
     assert int(ml["payload_bits"]) == 4 * 8 * 4 * 32
+    # The hybrid: DEF's (N - 1)(tau p + tau(tau + 1)/2 q), then DGN's (N - 1)(tau p + (tau + 3) p) a round.
+    hybrid = {int(r["rounds"]): int(r["payload_bits"]) for r in rows if r["method"] == "hybrid"}
+    def_bits, dgn_bits = 4 * (2 * 32 + 3 * 32), 4 * (2 * 32 + 5 * 32)
+    assert hybrid == {k: def_bits + (k - 1) * dgn_bits for k in (1, 2, 3)}
     assert (out / "rounds.png").stat().st_size > 1000
     assert json.loads((out / "rounds.json").read_text())["trials"] == 6
 
@@ -53,7 +57,7 @@ def test_uavs_sweeps_the_counts_on_common_trials(tmp_path):
     out = _run(tmp_path, "uavs", "--uavs", "2,4", "--rounds", "2")
     rows = _rows(out / "uavs.csv")
     assert {(r["method"], r["n_uavs"]) for r in rows} == {(m, n) for m in (*METHODS, "crlb") for n in ("2", "4")}
-    assert all(r["rounds"] == "2" for r in rows if r["method"] in ("dmm", "dgn", "dsca"))
+    assert all(r["rounds"] == "2" for r in rows if r["method"] in ("dmm", "dgn", "dsca", "hybrid"))
     assert (out / "uavs.png").exists()
 
 
@@ -80,7 +84,30 @@ def test_def_weights_writes_the_per_uav_diagnostics(tmp_path):
     assert summary["trials"] == 6 and 0 <= summary["dominated_fraction"] <= 1
 
 
-@pytest.mark.parametrize("name", ["rounds", "uavs", "bits", "def-weights"])
+def test_gate_counts_its_firings_on_both_trajectory_kinds(tmp_path):
+    out = _run(tmp_path, "gate", "--rounds", "2", "--alpha", "0.05")
+    rows = _rows(out / "gate.csv")
+    assert {r["experiment"] for r in rows} == {"gate:straight", "gate:turn"}
+    assert {r["method"] for r in rows} == {"ml", "def", "def-gate", "hybrid", "crlb"}
+    assert all(r["rounds"] == "2" for r in rows if r["method"] == "hybrid")
+    with open(out / "gate_firing.csv") as fh:
+        lines = fh.read().splitlines()
+    header = lines[0].split(",")
+    firing = [dict(zip(header, line.split(","))) for line in lines[1:]]
+    assert [f["trajectory"] for f in firing] == ["straight", "turn"]
+    for f in firing:
+        trials, n = int(f["trials"]), int(f["n_uavs"])
+        assert trials == 6 and n == 5 and float(f["gate_alpha"]) == 0.05
+        assert 0 <= int(f["fired_trials"]) <= trials and int(f["fired_trials"]) <= int(f["left_out_estimates"])
+        assert int(f["left_out_estimates"]) <= trials * (n - 2)
+        assert float(f["fired_trial_share"]) == pytest.approx(int(f["fired_trials"]) / trials, abs=1e-6)
+        rmse = {r["method"]: float(r["rmse_m"]) for r in rows if r["experiment"] == f"gate:{f['trajectory']}"}
+        assert float(f["def_rmse_m"]) == pytest.approx(rmse["def"], abs=1e-5)
+        assert float(f["rmse_change"]) == pytest.approx(rmse["def-gate"] / rmse["def"] - 1, abs=1e-5)
+    assert (out / "gate.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize("name", ["rounds", "uavs", "bits", "def-weights", "gate"])
 def test_same_seed_same_csv_other_seed_other_csv(tmp_path, name):
     extra = ["--uavs", "2,3"] if name == "uavs" else []
     file = name.replace("-", "_") + ".csv"
