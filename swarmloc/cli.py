@@ -9,13 +9,11 @@ import argparse
 import sys
 
 from groundstation import cli as groundstation_cli
-from onboard import estimate_cli, measurements_cli, mission_cli
-from onboard import key_cli
-from onboard import import_cli
+from onboard import estimate_cli, import_cli, key_cli, measurements_cli, mission_cli
 from onboard.node import cli as node_cli
 from sim import cli as sim_cli
-from sim.experiments import cli as experiments_cli
 from sim import demo
+from sim.experiments import cli as experiments_cli
 
 
 def build_parser() -> argparse.ArgumentParser:
