@@ -72,20 +72,25 @@ def _fail(command: str, message: str) -> int:
     return 2
 
 
+def scenario_from_args(args: argparse.Namespace, n_uavs: int, **more) -> ScenarioConfig:
+    """The scenario that the options ``sim scenario`` shares with the experiments describe; ValueError if it cannot be."""
+    return ScenarioConfig(
+        n_uavs=n_uavs,
+        trajectory=args.trajectory,
+        samples_per_uav=args.samples,
+        gamma=args.gamma,
+        rss_var_db2=args.rss_var,
+        aoi_size_m=args.aoi_size,
+        flight_alt_m=args.alt,
+        dims=args.dims,
+        leg_length_m=args.leg,
+        **more,
+    )
+
+
 def _scenario(args: argparse.Namespace) -> int:
     try:
-        cfg = ScenarioConfig(
-            n_uavs=args.uavs,
-            trajectory=args.trajectory,
-            samples_per_uav=args.samples,
-            gamma=args.gamma,
-            rss_var_db2=args.rss_var,
-            aoi_size_m=args.aoi_size,
-            flight_alt_m=args.alt,
-            dims=args.dims,
-            leg_length_m=args.leg,
-            speed_m_s=args.speed,
-        )
+        cfg = scenario_from_args(args, args.uavs, speed_m_s=args.speed)
     except ValueError as exc:
         args.parser.error(str(exc))
     try:

@@ -14,6 +14,7 @@ from onboard.estimation.batch_grid import CoarseToFine
 from onboard.estimation.linkvalues import BitWidths
 from onboard.cli_types import checked, coords, positive_float, positive_int
 from onboard.estimation.methods import MethodOptions
+from sim.cli import scenario_from_args
 from sim.scenario import TRAJECTORIES, ScenarioConfig
 
 from . import bench, bits, complexity, dominance, gate, rounds, uavs
@@ -152,23 +153,9 @@ def _fail(command: str, message: str) -> int:
     return 2
 
 
-def _scenario(args: argparse.Namespace, n_uavs: int) -> ScenarioConfig:
-    return ScenarioConfig(
-        n_uavs=n_uavs,
-        trajectory=args.trajectory,
-        samples_per_uav=args.samples,
-        gamma=args.gamma,
-        rss_var_db2=args.rss_var,
-        aoi_size_m=args.aoi_size,
-        flight_alt_m=args.alt,
-        dims=args.dims,
-        leg_length_m=args.leg,
-    )
-
-
 def _study(args: argparse.Namespace, methods=None) -> Study:
     counts = args.uavs if isinstance(args.uavs, tuple) else ()
-    cfg = _scenario(args, max(counts) if counts else args.uavs)
+    cfg = scenario_from_args(args, max(counts) if counts else args.uavs)
     extra = {} if methods is None else {"methods": methods}
     return Study(
         scenario=cfg,
@@ -241,7 +228,7 @@ def _experiment(args: argparse.Namespace) -> int:
 
 def _complexity(args: argparse.Namespace) -> int:
     try:
-        cfg = _scenario(args, args.uavs)
+        cfg = scenario_from_args(args, args.uavs)
         cfg.geometry.grid_axes(args.grid_step)
         if args.search != "full":
             raise ValueError("--search: the per-trial code path measured here searches the full grid")
