@@ -22,6 +22,7 @@ import pytest
 from tests.cluster_helpers import collected_set, estimate, gap_m, swarmloc
 
 N_UAVS, ROUNDS, SAMPLES = 3, 3, 8
+ITERATIVE = ("dmm", "dsca", "dgn", "hybrid")
 TAU, P, Q = 2, 32, 32
 # The fix crosses to the ground station as float32 ENU (1 mm steps at 12 km), and
 # every value between the nodes as float32 too; the methods do not amplify half an
@@ -38,6 +39,9 @@ METHOD_PAYLOAD_BITS = {
     "dem": (N_UAVS - 1) * (TAU * P + Q),
     "avg": (N_UAVS - 1) * TAU * P,
     "ml": (N_UAVS - 1) * SAMPLES * (3 + 1) * P,
+    # DEF's round, then DGN's.
+    "hybrid": (N_UAVS - 1) * (TAU * P + TAU * (TAU + 1) // 2 * Q)
+    + (N_UAVS - 1) * (TAU * P + (TAU + TAU * (TAU + 1) // 2) * P) * (ROUNDS - 1),
 }
 
 SUMMARY_FIELDS = {
@@ -48,7 +52,7 @@ SUMMARY_FIELDS = {
 
 
 def demo(tmp_path, method, *extra, upload=False):
-    rounds = ["--rounds", str(ROUNDS)] if method in ("dmm", "dsca", "dgn") else []
+    rounds = ["--rounds", str(ROUNDS)] if method in ITERATIVE else []
     # Uploading the missions through MAVSDK costs a few seconds a run; one test does it.
     if not upload:
         extra = (*extra, "--no-upload")
@@ -68,7 +72,7 @@ def test_the_ground_station_gets_what_estimate_computes(tmp_path, method):
         assert rep["nodes"][uid]["samples_planned"] == SAMPLES
         assert len(rep["nodes"][uid]["samples"]["rss_dbm"]) == SAMPLES
 
-    want = estimate(collected_set(rep, tmp_path), method, ROUNDS if method in ("dmm", "dsca", "dgn") else None)
+    want = estimate(collected_set(rep, tmp_path), method, ROUNDS if method in ITERATIVE else None)
     assert rep["rounds"] == want["rounds"]
     assert gap_m(rep, want) <= QUANTISATION_BOUND_M, gap_m(rep, want)
 

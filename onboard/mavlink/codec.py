@@ -145,6 +145,7 @@ METHODS: dict[str, int] = {
     "dem": _d.SWARMLOC_METHOD_DEM,
     "avg": _d.SWARMLOC_METHOD_AVG,
     "def-gate": _d.SWARMLOC_METHOD_DEF_GATE,
+    "hybrid": _d.SWARMLOC_METHOD_HYBRID,
 }
 _METHOD_NAMES = {v: k for k, v in METHODS.items()}
 
@@ -714,7 +715,7 @@ class Codec:
             if isinstance(value, bool) or not isinstance(value, numbers.Integral) or not 1 <= value <= 255:
                 raise ValueError(f"{name} must be a system id 1 to 255, got {value!r}")
         method_id(method)
-        if method == "dgn" and quantiser.p_float_format() is None:
+        if method in ("dgn", "hybrid") and quantiser.p_float_format() is None:
             raise ValueError(f"dgn sends its terms as floats of width p; quantiser {quantiser} has a fixed p")
         if method == "ml" and quantiser.rss_format() is None:
             raise ValueError(f"ml sends raw RSS; quantiser {quantiser} is fixed and needs an lsb_db")

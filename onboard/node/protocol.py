@@ -56,19 +56,19 @@ from ..mavlink.codec import Ack, NodeStatus, RawSamplesChunk, chunk_report, reas
 
 #: The reply type of each iterative method, and the value type of each one-round method.
 _REPLY_TYPE = {
-    "dmm": "DmmUpdate",
-    "dsca": "DscaUpdate",
-    "dgn": "DgnTerms",
-    "def": "DefEstimate",
-    "def-gate": "DefEstimate",
-    "dem": "DemEstimate",
-    "avg": "LocalEstimate",
-    "ml": "RawSamplesChunk",
+    "dmm": ("DmmUpdate",),
+    "dsca": ("DscaUpdate",),
+    "dgn": ("DgnTerms",),
+    "def": ("DefEstimate",),
+    "def-gate": ("DefEstimate",),
+    "dem": ("DemEstimate",),
+    "avg": ("LocalEstimate",),
+    "ml": ("RawSamplesChunk",),
+    # Round 0 is DEF's, unprompted; every later round DGN's.
+    "hybrid": ("DefEstimate", "DgnTerms"),
 }
 
-#: The methods the cluster runtime carries: every method but the hybrid, whose first
-#: round is unprompted and whose later rounds are not (it runs in one process and in
-#: the experiments).
+#: The methods the cluster runtime carries.
 CLUSTER_METHODS = tuple(_REPLY_TYPE)
 
 #: The message that carries each value UAV 1 acknowledges.
@@ -166,7 +166,7 @@ class EdgeProtocol:
             return
         self._samples = samples
         self.state = READY
-        if not self.method.iterative:
+        if _unprompted_first_round(self.method):
             self._unacked = self.method.edge(samples, None)
             self._sent_s = now_s
             self.send(self._unacked)
@@ -179,7 +179,7 @@ class EdgeProtocol:
                 self.state = DONE
             return None
         if isinstance(value, Ack):
-            if self._unacked is None or value.acked != ACKED_MESSAGE.get(_REPLY_TYPE[self.method.name]):
+            if self._unacked is None or value.acked != ACKED_MESSAGE.get(type(self._unacked).__name__):
                 return self._reject("unexpected_ack")
             self._unacked = None
             return None
@@ -285,12 +285,12 @@ class CentralProtocol:
         sender = getattr(value, "sender", None)
         if sender not in self.edges:
             return self._reject("unknown_sender")
-        if type(value).__name__ != _REPLY_TYPE[self.method.name]:
+        if type(value).__name__ not in _REPLY_TYPE[self.method.name]:
             return self._reject("wrong_method")
         bad = check_value(value, self.method.geometry)
         if bad is not None:
             return self._reject(bad)
-        if self.method.iterative:
+        if self.method.iterative and hasattr(value, "round"):
             return self._on_reply(value, air_bytes)
         if isinstance(value, RawSamplesChunk):
             reason = self._on_chunk(value, air_bytes)
@@ -299,7 +299,10 @@ class CentralProtocol:
                 self._ack(value, restoring)
             return reason
         replies = self._open.replies if self._open is not None else self._early
-        if sender in replies:
+        if self._open is not None and self._open.round > 0:
+            # The hybrid's unprompted round-0 value, after round 0 closed.
+            reason = self._reject("stale_round")
+        elif sender in replies:
             reason = self._reject("duplicate")
         elif self.state == DONE:
             reason = self._reject("after_the_run")
@@ -322,6 +325,9 @@ class CentralProtocol:
         self.round = broadcast.round
         self.state = RUNNING
         self._open = _Collection(broadcast.round, now_s, now_s)
+
+    def _broadcasts(self, k: int) -> bool:
+        return self.method.iterative and self.method.broadcast(k, self.s_enu_m) is not None
 
     def _ack(self, value, restoring: bool) -> None:
         if not restoring:
@@ -373,7 +379,7 @@ class CentralProtocol:
         c = self._open
         if self._answered(c) == set(self.edges) or now_s - c.opened_s >= self.timing.round_timeout_s:
             self._close_round(now_s)
-        elif self.method.iterative and now_s - c.last_sent_s >= self.timing.resend_s:
+        elif self._broadcasts(c.round) and now_s - c.last_sent_s >= self.timing.resend_s:
             self._broadcast(c, now_s, copies=len(set(self.edges) - set(c.replies)))
 
     def _answered(self, c: _Collection) -> set[int]:
@@ -389,20 +395,20 @@ class CentralProtocol:
             c.replies, self._early = self._early, {}
             c.chunks, self._early_chunks = self._early_chunks, {}
         self._open = c
-        if self.method.iterative:
+        if self._broadcasts(k):
             self._broadcast(c, now_s, copies=len(self.edges))
 
     def _broadcast(self, c: _Collection, now_s: float, copies: int) -> None:
         """One frame on the shared channel; the paper counts it once per edge it is meant for
         (every edge the first time, the edges still missing on a re-broadcast)."""
-        value = PositionBroadcast(c.round, self.s_enu_m)
+        value = self.method.broadcast(c.round, self.s_enu_m)
         self.spent.add(value, self.bits, self.send(value), copies=copies)
         c.last_sent_s = now_s
 
     def _close_round(self, now_s: float) -> None:
         c = self._open
         m = self.method
-        broadcast = PositionBroadcast(c.round, self.s_enu_m) if m.iterative else None
+        broadcast = m.broadcast(c.round, self.s_enu_m) if m.iterative else None
         own = m.edge(self._samples, broadcast)
         if m.name == "ml":
             replies = [own] + [self._raw(e, c.chunks[e]) for e in self.edges if e in c.chunks]
@@ -461,3 +467,8 @@ def check_value(value, geometry) -> str | None:
         if np.any(value.s_enu_m < geometry.lo - tol) or np.any(value.s_enu_m > geometry.hi + tol):
             return "outside_aoi"
     return None
+
+
+def _unprompted_first_round(method: Method) -> bool:
+    """Whether an edge sends its first value as soon as it has its samples (one-round methods, the hybrid)."""
+    return not method.iterative or method.broadcast(0, method.geometry.centre_m) is None

@@ -26,6 +26,7 @@
       <entry value="6" name="SWARMLOC_METHOD_DEM"><description>Local estimates fused by scalar weights.</description></entry>
       <entry value="7" name="SWARMLOC_METHOD_AVG"><description>Plain average of local estimates.</description></entry>
       <entry value="8" name="SWARMLOC_METHOD_DEF_GATE"><description>DEF with a consistency gate at UAV 1: the same messages as DEF.</description></entry>
+      <entry value="9" name="SWARMLOC_METHOD_HYBRID"><description>One gated DEF round (DEF's messages), then Gauss-Newton rounds (DGN's).</description></entry>
     </enum>
     <enum name="SWARMLOC_ENCODING">
       <description>How packed numbers are quantised: the sum of one position entry (bits 0-1) and, for binary16 weights, Q_FLOAT16 (bit 2). Not a bitmask: P_FLOAT32 is 0.</description>

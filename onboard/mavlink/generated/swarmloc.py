@@ -379,8 +379,10 @@ SWARMLOC_METHOD_AVG = 7
 enums["SWARMLOC_METHOD"][7] = EnumEntry("SWARMLOC_METHOD_AVG", """Plain average of local estimates.""")
 SWARMLOC_METHOD_DEF_GATE = 8
 enums["SWARMLOC_METHOD"][8] = EnumEntry("SWARMLOC_METHOD_DEF_GATE", """DEF with a consistency gate at UAV 1: the same messages as DEF.""")
-SWARMLOC_METHOD_ENUM_END = 9
-enums["SWARMLOC_METHOD"][9] = EnumEntry("SWARMLOC_METHOD_ENUM_END", """""")
+SWARMLOC_METHOD_HYBRID = 9
+enums["SWARMLOC_METHOD"][9] = EnumEntry("SWARMLOC_METHOD_HYBRID", """One gated DEF round (DEF's messages), then Gauss-Newton rounds (DGN's).""")
+SWARMLOC_METHOD_ENUM_END = 10
+enums["SWARMLOC_METHOD"][10] = EnumEntry("SWARMLOC_METHOD_ENUM_END", """""")
 
 # SWARMLOC_ENCODING
 enums["SWARMLOC_ENCODING"] = Enum()

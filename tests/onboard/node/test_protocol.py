@@ -100,7 +100,7 @@ def test_every_method_over_the_codec_matches_the_in_process_run(mset, name):
     assert fixes[-1].spent.paper_bits == sum(r.paper_bits(bits) for r in want.rounds)
 
 
-@pytest.mark.parametrize("name", ["dmm", "def", "ml"])
+@pytest.mark.parametrize("name", ["dmm", "def", "ml", "hybrid"])
 def test_a_missing_edge_gives_a_partial_fix_of_the_others(mset, name):
     lost = mset.mission.uav_ids[2]
     timing = ProtocolTiming(round_timeout_s=0.5, resend_s=0.2)
