@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import signal
 import socket
 import subprocess
@@ -39,7 +40,9 @@ from onboard.node.protocol import CLUSTER_METHODS
 from onboard.estimation.model import crlb_rmse_m, fisher_information
 from onboard.mavlink.signing import new_key, write_key
 from onboard.measurements import MeasurementSet, dump
+from onboard.tlog_extract import tlog_path
 
+from .recording import record
 from .scenario import TRAJECTORIES, ScenarioConfig, generate
 
 #: How long one process may take to bind its sockets.
@@ -121,6 +124,8 @@ class DemoConfig:
     signed: bool = True
     #: Each vehicle waits for its mission, uploaded through MAVSDK, before it flies.
     upload_missions: bool = True
+    #: Record the vehicles' tlogs first and replay them, instead of flying live vehicles.
+    replay: bool = False
     json: bool = False
 
 
@@ -237,7 +242,14 @@ class Cluster:
         self.autopilot_ports[uid] = self.procs.wait_ready(f"uav{uid}", self.workdir / f"uav{uid}.ready")["autopilot_port"]
 
     def start_vehicles(self) -> None:
-        """Every vehicle; with ``upload_missions``, each first takes its plan from ``swarmloc mission upload``."""
+        """Every vehicle; with ``upload_missions``, each first takes its plan from ``swarmloc mission upload``.
+
+        With ``replay``, the vehicles are recorded into tlogs first (``sim record``) and
+        one ``swarmloc replay`` per UAV plays its tlog onto its node, at the same speed.
+        """
+        if self.cfg.replay:
+            self._start_replays()
+            return
         servers = {}
         for uid in self.ids:
             args = ["sim", "vehicle", str(self.mission), "--uav", str(uid),
@@ -257,6 +269,18 @@ class Cluster:
             code = self.procs.children[f"upload{uid}"].wait(60)
             if code != 0:
                 raise DemoError(f"the mission upload to UAV {uid} failed (exit {code}); see {self.workdir}/upload{uid}.log")
+
+    def _start_replays(self) -> None:
+        recording = self.workdir / "recording"
+        record(self.mset, recording)
+        for uid in self.ids:
+            # replay plays a folder; each UAV's goes to its own node's port.
+            one = self.workdir / f"replay{uid}"
+            one.mkdir(exist_ok=True)
+            shutil.copyfile(tlog_path(recording, uid), tlog_path(one, uid))
+            self.procs.start(f"vehicle{uid}", swarmloc_command(
+                "replay", str(one), "--to", f"udpout:127.0.0.1:{self.autopilot_ports[uid]}",
+                "--speed", f"{self.cfg.speed:g}"))
 
     def fixes(self) -> list[dict]:
         if not self.gcs_log.exists():
@@ -329,6 +353,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="settings of one directed radio link, as `sim radio --link`; repeat")
     p.add_argument("--workdir", metavar="DIR", help="keep the mission, logs and reports here (default: a temp folder)")
     p.add_argument("--unsigned", action="store_true", help="run the links without MAVLink 2 signing")
+    p.add_argument("--replay", action="store_true",
+                   help="record the vehicles into tlogs first, then replay those onto the nodes")
     p.add_argument("--no-upload", action="store_true",
                    help="fly the vehicles at once, without uploading their missions through MAVSDK first")
     p.add_argument("--json", action="store_true", help="no live view; print the summary as one JSON object")
@@ -372,7 +398,7 @@ def _main(args: argparse.Namespace) -> int:
     cfg = DemoConfig(scenario, args.seed, method=args.method, rounds=args.rounds, radio=args.radio,
                      quantiser=args.quantiser, speed=args.speed, timeout_s=args.timeout,
                      round_timeout_s=args.round_timeout, start_timeout_s=args.start_timeout, links=tuple(args.link),
-                     json=args.json, signed=not args.unsigned, upload_missions=not args.no_upload)
+                     json=args.json, signed=not args.unsigned, upload_missions=not args.no_upload, replay=args.replay)
     workdir = Path(args.workdir) if args.workdir else Path(tempfile.mkdtemp(prefix="swarmloc-demo-"))
     workdir.mkdir(parents=True, exist_ok=True)
 

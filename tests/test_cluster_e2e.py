@@ -151,3 +151,11 @@ def test_interrupting_the_demo_leaves_no_process_behind(tmp_path, signum):
     assert proc.returncode == 130, err
     assert b"interrupted" in err and b"Traceback" not in err
     assert _processes_mentioning(str(tmp_path)) == []
+
+
+def test_a_replay_of_recorded_tlogs_gives_the_same_fix_as_estimate(tmp_path):
+    rep = demo(tmp_path, "dgn", "--replay")
+    assert all("replayed" in (tmp_path / f"vehicle{u}.log").read_text() for u in range(1, N_UAVS + 1))
+    want = estimate(collected_set(rep, tmp_path), "dgn", ROUNDS)
+    assert gap_m(rep, want) <= QUANTISATION_BOUND_M, gap_m(rep, want)
+    assert rep["radio_summary"]["totals"]["payload_bits_delivered"] == METHOD_PAYLOAD_BITS["dgn"]
