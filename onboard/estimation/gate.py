@@ -82,7 +82,8 @@ def statistics(estimates: np.ndarray, fims: np.ndarray, kept: np.ndarray, geomet
     total = fims_k.sum(axis=1)
     rhs_all = np.einsum("tnab,tnb->ta", fims_k, estimates)
     info_rest = total[:, None] - fims_k  # (T, N, tau, tau): the others' information, for each i
-    ridge = 1e-9 * np.trace(info_rest, axis1=-2, axis2=-1)[..., None, None] / tau + 1e-300
+    # DEF's ridge; the tiny floor keeps a UAV with no one else informative solvable.
+    ridge = RIDGE * np.trace(info_rest, axis1=-2, axis2=-1)[..., None, None] / tau + 1e-300
     lhs = info_rest + ridge * np.eye(tau)
     rest = np.linalg.solve(lhs, (rhs_all[:, None] - np.einsum("tnab,tnb->tna", fims_k, estimates))[..., None])[..., 0]
     diff = estimates - rest

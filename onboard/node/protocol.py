@@ -172,8 +172,12 @@ class EdgeProtocol:
             self.send(self._unacked)
             self.state = RUNNING
 
-    def on_value(self, value, now_s: float) -> str | None:
-        """Act on a value from the cluster link; the reason when it is dropped."""
+    def on_value(self, value, now_s: float, air_bytes: int = 0, *, restoring: bool = False) -> str | None:
+        """Act on a value from the cluster link; the reason when it is dropped.
+
+        ``air_bytes`` and ``restoring`` are UAV 1's concern (what the run spent, whether
+        to acknowledge again); an edge takes them so both roles share one call.
+        """
         if isinstance(value, NodeStatus):
             if value.sender == self.method.mission.central_id and value.state == DONE:
                 self.state = DONE

@@ -231,10 +231,7 @@ class Node:
                     self.protocol.replay_broadcast(value, now)
                     used += 1
                 elif e.kind == "cluster" and not isinstance(value, NodeStatus):
-                    if self.is_central:
-                        self.protocol.on_value(value, now, air_bytes=len(e.msg.get_msgbuf()), restoring=True)
-                    else:
-                        self.protocol.on_value(value, now)
+                    self.protocol.on_value(value, now, air_bytes=len(e.msg.get_msgbuf()), restoring=True)
                     used += 1
         finally:
             sender.muted = False
@@ -303,9 +300,7 @@ class Node:
             return reason
         if isinstance(value, NodeStatus) and self.is_central and self.gcs is not None:
             self.gcs.write(frame)
-        if self.is_central:
-            return self.protocol.on_value(value, now, air_bytes=len(frame))
-        return self.protocol.on_value(value, now)
+        return self.protocol.on_value(value, now, air_bytes=len(frame))
 
     # -- outputs
 
